@@ -21,6 +21,8 @@ from drivers.errors import DeviceError
 from drivers.joystick import JoystickClient
 from drivers.sim.cell import SimCell
 from drivers.sim.config import CellConfig, JoystickConfig
+from drivers.sim.daq_server import DaqServer, attach_daq
+from drivers.wrist import WristClient
 from fitting.parts import Part
 
 log = logging.getLogger("touchtrace.cell")
@@ -38,12 +40,22 @@ class CellHost:
         self.cell: SimCell | None = None
         self.joystick: JoystickClient | None = None
         self.robot: AdeptClient | None = None
+        self.wrist: WristClient | None = None  # the jaw's wrist DAQ (seed 001): simulated, or if configured
+        self.daq: DaqServer | None = None  # the simulated wrist DAQ's pty
         self.robot_hello = ""
-        self.errors: dict[str, str] = {"joystick": "", "robot": ""}
+        self.errors: dict[str, str] = {"joystick": "", "robot": "", "wrist": ""}
         self._supervisor: asyncio.Task[None] | None = None
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def start(self) -> None:
+        """Start the simulated cell (if any) and connect the drivers; on failure nothing is left open."""
+        try:
+            await self._start()
+        except BaseException:
+            await self.close()
+            raise
+
+    async def _start(self) -> None:
         s = self.settings
         if self.simulated:
             self.cell = SimCell(
@@ -52,22 +64,29 @@ class CellHost:
             await self.cell.start()
             serial_url = self.cell.serial_url
             host, port = self.cell.adept_address
+            # The simulated cell carries both tools: the joystick for tracking, the jaw on its wrist for rolling.
+            self.daq = attach_daq(self.cell)
+            self.daq.start()
+            wrist_url: str | None = self.daq.device_path
         else:
             assert s.serial_url is not None  # Settings refuses hardware=real without it
             serial_url, host, port = s.serial_url, s.adept_host, s.adept_port
+            wrist_url = s.wrist_serial_url
+        if wrist_url is not None:
+            self.wrist = WristClient(wrist_url, baudrate=s.serial_baudrate, frame_timeout_s=s.device_timeout_s,
+                                     reply_timeout_s=s.device_timeout_s)
         self.joystick = JoystickClient(
             serial_url, baudrate=s.serial_baudrate, frame_timeout_s=s.device_timeout_s,
             reply_timeout_s=s.device_timeout_s,
         )
         self.robot = AdeptClient(host, port, timeout_s=s.device_timeout_s, connect_timeout_s=2 * s.device_timeout_s)
         failures: list[DeviceError] = []
-        for connect in (self._connect_joystick, self._connect_robot):
+        for connect in (self._connect_joystick, self._connect_robot, self._connect_wrist):
             try:
                 await connect()
             except DeviceError as exc:  # a real device may come later: the supervisor keeps trying
                 failures.append(exc)
         if failures and self.simulated:  # our own simulator must come up; anything else is a bug to see
-            await self.close()
             raise failures[0]
         self._supervisor = asyncio.create_task(self._supervise(), name="touchtrace-cell-supervisor")
 
@@ -90,6 +109,12 @@ class CellHost:
         if self.joystick is not None:
             with contextlib.suppress(DeviceError, OSError):
                 await self.joystick.close()
+        if self.wrist is not None:
+            with contextlib.suppress(DeviceError, OSError):
+                await self.wrist.close()
+        if self.daq is not None:
+            await self.daq.stop()
+            self.daq = None
         if self.cell is not None:
             await self.cell.stop()
             self.cell = None
@@ -116,6 +141,17 @@ class CellHost:
             log.warning("robot: %s", exc)
             raise
 
+    async def _connect_wrist(self) -> None:
+        if self.wrist is None:
+            return
+        try:
+            await self.wrist.open()
+            self.errors["wrist"] = ""
+        except DeviceError as exc:
+            self.errors["wrist"] = str(exc)
+            log.warning("wrist: %s", exc)
+            raise
+
     async def _supervise(self) -> None:
         while True:
             await asyncio.sleep(self.settings.reconnect_interval_s)
@@ -127,6 +163,9 @@ class CellHost:
             with contextlib.suppress(DeviceError):
                 if self.robot is not None and not self.robot.connected:
                     await self._connect_robot()
+            with contextlib.suppress(DeviceError):
+                if self.wrist is not None and not self.wrist.connected:
+                    await self._connect_wrist()
 
     # -- use --------------------------------------------------------------------------------------
     def require(self) -> tuple[JoystickClient, AdeptClient]:
@@ -141,6 +180,20 @@ class CellHost:
         assert self.joystick is not None and self.robot is not None
         return self.joystick, self.robot
 
+    def require_jaw(self) -> tuple[WristClient, AdeptClient]:
+        """The wrist DAQ and the robot, connected, or CellUnavailable naming what is missing."""
+        missing = []
+        if self.wrist is None:
+            missing.append("this cell has no wrist DAQ (set wrist_serial_url, TOUCHTRACE_WRIST_SERIAL_URL)")
+        elif not self.wrist.connected:
+            missing.append(f"the wrist DAQ is not connected ({self.errors['wrist'] or 'not open'})")
+        if self.robot is None or not self.robot.connected:
+            missing.append(f"the robot is not connected ({self.errors['robot'] or 'not connected'})")
+        if missing:
+            raise CellUnavailable("; ".join(missing))
+        assert self.wrist is not None and self.robot is not None
+        return self.wrist, self.robot
+
     @property
     def time_scale(self) -> float:
         """World seconds per wall second: the simulated cell's scale, 1 for the real cell."""
@@ -154,6 +207,15 @@ class CellHost:
             options.update(tip_radius_mm=config.joystick.tip_radius_mm,
                            robot_max_speed_mm_s=config.robot.max_speed_mm_s)
         return options
+
+    def true_jaw_contact_s_mm(self, x_mm: float, y_mm: float, yaw_deg: float) -> float | None:
+        """Simulation only: the true arc length on the placed part where the jaw at this pose touches it."""
+        if self.cell is None:
+            return None
+        world = self.cell.world
+        if world.wrist is None or world.part is None:
+            return None
+        return float(world.wrist.contact(world.part, x_mm, y_mm, yaw_deg).part_s_mm)
 
     def set_part(self, part: Part | None) -> None:
         """Place a part in the simulated world (real parts are placed by hand)."""
@@ -171,6 +233,13 @@ class CellHost:
                 "url": js.url if js else None,
                 "error": self.errors["joystick"],
                 "stats": asdict(js.stats) if js else None,
+            },
+            "wrist": {
+                "configured": self.wrist is not None,
+                "connected": bool(self.wrist and self.wrist.connected),
+                "url": self.wrist.url if self.wrist else None,
+                "error": self.errors["wrist"],
+                "stats": asdict(self.wrist.stats) if self.wrist else None,
             },
             "robot": {
                 "connected": bool(robot and robot.connected),

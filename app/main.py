@@ -18,17 +18,19 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from app.api import calibrations, events, fits, health, runs, shapes
+from app.api import calibrations, events, fits, health, localizations, runs, shapes, wrist_calibrations
 from app.calibrations import CalibrationManager
 from app.cellhost import CellHost
 from app.fits import FitManager
 from app.lease import CellLease
+from app.localizations import LocalizationManager
 from app.loopmonitor import LoopMonitor
 from app.runs import RunManager
 from app.settings import Settings, load_settings
 from app.shapes import ShapeRegistry
 from app.storage import BatchWriter, Storage
 from app.streams import EventChannel
+from app.wrist_calibrations import WristCalibrationManager
 
 log = logging.getLogger("touchtrace.service")
 
@@ -55,6 +57,8 @@ class Services:
     runs: RunManager
     fits: FitManager
     calibrations: CalibrationManager
+    wrist_calibrations: WristCalibrationManager
+    localizations: LocalizationManager
     loop_monitor: LoopMonitor
     version: str = field(default_factory=_version)
     started_monotonic: float = field(default_factory=time.monotonic)
@@ -68,6 +72,8 @@ class Services:
             "holder": self.lease.holder,
             "active_run": self.runs.status_now() if live else None,
             "active_calibration_id": self.calibrations.active_id,
+            "active_wrist_calibration_id": self.wrist_calibrations.active_id,
+            "active_localization_id": self.localizations.active.id if self.localizations.active else None,
             "pending_rows": self.batcher.pending_rows,
             **self.loop_monitor.figures(),
         }
@@ -118,12 +124,20 @@ async def run_services(settings: Settings) -> AsyncIterator[Services]:
         stack.push_async_callback(run_manager.close)
         cal_manager = CalibrationManager(storage=storage, cell=cell, lease=lease, events=event_channel)
         stack.push_async_callback(cal_manager.close)
+        wrist_manager = WristCalibrationManager(storage=storage, cell=cell, lease=lease, events=event_channel)
+        stack.push_async_callback(wrist_manager.close)
+        loc_manager = LocalizationManager(
+            storage=storage, cell=cell, lease=lease, shapes=shapes_registry, events=event_channel,
+            wrist_calibrations=wrist_manager, queue_size=settings.stream_queue_size,
+        )
+        stack.push_async_callback(loc_manager.close)
         monitor = LoopMonitor()
         monitor.start()
         stack.push_async_callback(monitor.close)
         svc = Services(
             settings=settings, storage=storage, batcher=batcher, cell=cell, lease=lease, shapes=shapes_registry,
             events=event_channel, runs=run_manager, fits=fit_manager, calibrations=cal_manager,
+            wrist_calibrations=wrist_manager, localizations=loc_manager,
             loop_monitor=monitor,
         )
         holder["svc"] = svc
@@ -164,7 +178,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
-    for module in (health, shapes, runs, fits, calibrations, events):
+    # wrist_calibrations before calibrations: /calibrations/wrist must not be taken for /calibrations/{id}
+    for module in (health, shapes, runs, fits, wrist_calibrations, calibrations, localizations, events):
         app.include_router(module.router, prefix="/api")
     app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="dashboard")
     return app

@@ -109,3 +109,44 @@ async def circle_to(
         b = a + turn * i / steps
         await move_and_wait(robot, (cx + radius_mm * math.cos(b), cy + radius_mm * math.sin(b)),
                             speed_mm_s=speed_mm_s, time_scale=time_scale, stop=stop)
+
+
+JAW_REACH_MM = 80.0  # the jaw's far end from the wrist's axis: its 50 mm half length plus the 30 mm offset
+
+
+async def turn_and_wait(
+    robot: AdeptClient, yaw_deg: float, *, speed_mm_s: float, time_scale: float, tolerance_deg: float = 0.05,
+) -> None:
+    """Turn the tool in place to `yaw_deg` and wait (polling WHERE); DeviceTimeout if it never gets there."""
+    loc = await robot.where()
+    await robot.move(loc.x_mm, loc.y_mm, loc.z_mm, yaw_deg, speed_mm_s)
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + 2.0 + 20.0 / time_scale  # a half turn takes a few seconds at the joint's limit
+    while abs((loc.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0) > tolerance_deg:
+        if loop.time() > deadline:
+            raise DeviceTimeout(f"the robot did not turn to {yaw_deg:.1f} deg in time")
+        await asyncio.sleep(0.01)
+        loc = await robot.where()
+
+
+async def jaw_to_start(
+    robot: AdeptClient, center_mm: tuple[float, float], start_mm: tuple[float, float], yaw_deg: float, *,
+    speed_mm_s: float, time_scale: float, stop: asyncio.Event | None = None,
+) -> None:
+    """Bring the jaw round the part to its start pose without sweeping it across the part: straight out
+    to a circle about the part's centre wide enough for the whole jaw to turn, turn there to the start
+    yaw, go round the circle to the start's bearing, then straight in to the start."""
+    cx, cy = center_mm
+    radius = math.hypot(start_mm[0] - cx, start_mm[1] - cy) + JAW_REACH_MM
+    loc = await robot.where()
+    a = math.atan2(loc.y_mm - cy, loc.x_mm - cx)
+    if math.hypot(loc.x_mm - cx, loc.y_mm - cy) < radius - ARRIVED_MM:
+        await move_and_wait(robot, (cx + radius * math.cos(a), cy + radius * math.sin(a)),
+                            speed_mm_s=speed_mm_s, time_scale=time_scale, stop=stop)
+    if stop is not None and stop.is_set():
+        return
+    await turn_and_wait(robot, yaw_deg, speed_mm_s=speed_mm_s, time_scale=time_scale)
+    bearing = math.degrees(math.atan2(start_mm[1] - cy, start_mm[0] - cx))
+    await circle_to(robot, center_mm, radius, bearing, speed_mm_s=speed_mm_s, time_scale=time_scale, stop=stop)
+    if stop is None or not stop.is_set():
+        await move_and_wait(robot, start_mm, speed_mm_s=speed_mm_s, time_scale=time_scale, stop=stop)

@@ -33,6 +33,7 @@ class Settings(BaseSettings):
     # the real cell
     serial_url: str | None = None  # e.g. /dev/ttyUSB0, socket://lab-pc:4001
     serial_baudrate: int = Field(115200, gt=0)
+    wrist_serial_url: str | None = None  # the jaw's wrist DAQ (seed 001); None: no wrist on the real cell
     adept_host: str = "127.0.0.1"
     adept_port: int = Field(7000, ge=1, le=65535)
     device_timeout_s: float = Field(1.0, gt=0, le=30)

@@ -81,6 +81,20 @@ CREATE TABLE IF NOT EXISTS calibrations (
     created_at TEXT NOT NULL, ended_at TEXT,
     table_json TEXT, figures_json TEXT
 );
+CREATE TABLE IF NOT EXISTS wrist_calibrations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    state TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '',
+    header_json TEXT NOT NULL, params_json TEXT NOT NULL,
+    created_at TEXT NOT NULL, ended_at TEXT,
+    result_json TEXT
+);
+CREATE TABLE IF NOT EXISTS localizations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    state TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '',
+    header_json TEXT NOT NULL, params_json TEXT NOT NULL,
+    created_at TEXT NOT NULL, ended_at TEXT,
+    result_json TEXT
+);
 CREATE TABLE IF NOT EXISTS shapes (
     name TEXT PRIMARY KEY,
     spec_json TEXT NOT NULL,
@@ -100,6 +114,8 @@ LIVE_TABLES: dict[str, tuple[str, ...]] = {
 }
 GIL_FRIENDLY_ROWS = 1000  # rows per C call on the database thread (see _points_array_sync)
 INTERRUPTED_REASON = "the service stopped during the run (restart found it still running)"
+INTERRUPTED_PROCEDURE_REASON = "the service stopped during the procedure (restart found it still running)"
+PROCEDURE_TABLES = ("wrist_calibrations", "localizations")  # rows of app.records.ProcedureRecords
 
 
 class StorageError(RuntimeError):
@@ -143,6 +159,13 @@ class Storage:
     async def _call(self, fn: Callable[..., T], *args: Any) -> T:
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self._executor, fn, *args)
+
+    async def execute(self, sql: str, params: Sequence[Any] = ()) -> int:
+        """One statement in its own transaction, on the database thread; returns the last row id."""
+        return await self._call(self._execute_sync, sql, params)
+
+    async def fetch(self, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        return await self._call(self._fetch_sync, sql, params)
 
     # -- on the database thread ---------------------------------------------------------------
     def _open_sync(self) -> list[int]:
@@ -194,6 +217,11 @@ class Storage:
                 "ended_at = ? WHERE state = 'running'",
                 (now_iso(),),
             )
+            for table in PROCEDURE_TABLES:  # whatever they measured before the stop is kept in result_json
+                db.execute(
+                    f"UPDATE {table} SET state = 'interrupted', reason = ?, ended_at = ? WHERE state = 'running'",
+                    (INTERRUPTED_PROCEDURE_REASON, now_iso()),
+                )
         return ids
 
     def _execute_sync(self, sql: str, params: Sequence[Any] = ()) -> int:

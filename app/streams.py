@@ -270,3 +270,27 @@ async def _close(ws: WebSocket, code: int, reason: str) -> None:
         await asyncio.wait_for(ws.close(code, reason), 1.0)
     except (TimeoutError, RuntimeError, WebSocketDisconnect, OSError):
         pass
+
+
+class ProcedureChannel(Channel):
+    """A jaw procedure's live stream (a localization): a snapshot of its status and every event so far,
+    then one message per event, then `end` with the final status."""
+
+    def __init__(self, kind: str, status_fn: Callable[[], dict[str, Any]], maxsize: int, max_resyncs: int = 3) -> None:
+        super().__init__(maxsize, max_resyncs)
+        self.kind = kind  # the status's key in snapshot and end messages, e.g. "localization"
+        self.status_fn = status_fn
+        self.events: list[str] = []  # JSON messages, in order
+
+    def snapshot(self, *, resync: bool = False) -> str:
+        head = dumps({"type": "snapshot", "resync": resync, self.kind: self.status_fn()})
+        return head[:-1] + ',"events":[' + ",".join(self.events) + "]}"
+
+    def publish(self, kind: str, body: dict[str, Any]) -> None:
+        msg = dumps({"type": kind, **body})
+        self.events.append(msg)
+        self.broadcast(msg)
+
+    def end(self, status: dict[str, Any]) -> None:
+        self.status_fn = lambda: status
+        self.close(dumps({"type": "end", "state": status["state"], "reason": status["reason"], self.kind: status}))

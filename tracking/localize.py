@@ -177,6 +177,7 @@ class LocalizationProcedure(JawProcedure):
             calibration_sigma_mm=self.calibration.systematic_sigma_mm, model_sigma_mm=self.known.model_sigma_mm
         )
         self.rolls: list[RollResult] = []
+        self.belief: LocalizationEstimate | None = None  # the estimate after the newest roll (for live views)
         self._t0: float | None = None
 
     @property
@@ -217,6 +218,7 @@ class LocalizationProcedure(JawProcedure):
         estimate = seed_estimate(self.model, first.observation(self.errors, slope),
                                  second.observation(self.errors, slope, shares_start=True))
         best = estimate.best
+        self.belief = estimate
         self.emit(BeliefUpdate(self.t_s, 2, estimate.confidence, len(estimate.candidates),
                                best.final_part_s_mm if best else None, None))
         return estimate
@@ -233,6 +235,7 @@ class LocalizationProcedure(JawProcedure):
             plan = localizer.next_roll(yaw)
             est = localizer.estimate(yaw, max_candidates=3)
             best = est.best
+            self.belief = est
             self.emit(BeliefUpdate(self.t_s, len(self.rolls), est.confidence, len(est.candidates),
                                    best.final_part_s_mm if best else None,
                                    (plan.direction, plan.angle_deg) if plan else None))
@@ -325,56 +328,81 @@ def run_trial(
     world = wrist_world(placed, cell, wrist)
     procedure = LocalizationProcedure(known, calibration, setup.start, params)
     run_procedure_virtual(world, procedure, on_event=on_event)
-    truth_pose = true_pose(real, setup.rotation_rad, setup.shift_mm)
     result: LocalizationResult | None = procedure.result
-    est_s = true_s = err = None
-    ok = ok_sym = False
-    angle_err = shift_err = None
+    score = None
     if procedure.state is RunState.COMPLETED and result is not None and result.estimate.best is not None:
         x, y, yaw = result.final_pose
         contact = world.wrist.contact(world.part, x, y, yaw)  # type: ignore[union-attr]
-        true_s = contact.part_s_mm
-        est_s = result.estimate.best.final_part_s_mm
-        if truth is not None:  # where the estimated pose puts the estimated contact, on the real part
-            model = procedure.model
-            sigma = model.sigma_at(math.radians(yaw) - result.estimate.best.rotation_rad)
-            world_pt = result.estimate.best.pose.apply(model.point(sigma))
-            est_s = float(placed.curve.project(world_pt).s_mm[0])
-        period = real.perimeter_mm
-        err = float(circular_distance(est_s, true_s, period))
-        ok = err <= SUCCESS_RADIUS_MM
-        k = procedure.model.symmetry
-        if k >= 2:
-            fold = period / k
-            ok_sym = float(circular_distance(est_s % fold, true_s % fold, fold)) <= SUCCESS_RADIUS_MM
-        else:
-            ok_sym = ok
-        pose = result.estimate.best.pose
-        angle_err = abs((math.degrees(pose.angle_rad - truth_pose.angle_rad) + 180.0) % 360.0 - 180.0)
-        centre = real.curve.polyline().mean(axis=0)  # where the part's centroid is put, estimated vs true
-        shift_err = float(np.hypot(*(pose.apply(centre) - truth_pose.apply(centre))[0]))
+        score = score_estimate(procedure.model, result, real, placed, setup.rotation_rad, setup.shift_mm,
+                               contact.part_s_mm, judge_on_real=truth is not None)
     rolls = result.rolls if result else tuple(procedure.rolls)
     return TrialRecord(
         trial=trial,
         method=params.method,
         state=procedure.state.value,
         reason=procedure.reason,
-        success=ok,
-        success_modulo_symmetry=ok_sym,
-        error_mm=err,
-        estimate_part_s_mm=est_s,
-        true_part_s_mm=true_s,
+        success=score.success if score else False,
+        success_modulo_symmetry=score.success_modulo_symmetry if score else False,
+        error_mm=score.error_mm if score else None,
+        estimate_part_s_mm=score.estimate_part_s_mm if score else None,
+        true_part_s_mm=score.true_part_s_mm if score else None,
         rolls=len(rolls),
         rolled_deg=sum(abs(math.degrees(r.theta_rad)) for r in rolls),
         time_s=procedure.t_s - (procedure._t0 or 0.0),
         wall_s=time.perf_counter() - wall0,
         candidates=len(result.estimate.candidates) if result else 0,
         confidence=result.estimate.confidence if result else 0.0,
-        pose_angle_error_deg=angle_err,
-        pose_shift_error_mm=shift_err,
+        pose_angle_error_deg=score.pose_angle_error_deg if score else None,
+        pose_shift_error_mm=score.pose_shift_error_mm if score else None,
         rotation_deg=math.degrees(setup.rotation_rad),
         shift_mm=setup.shift_mm,
     )
+
+
+@dataclass(frozen=True)
+class Score:
+    """How a finished localization compares with the truth (simulation only)."""
+
+    success: bool
+    success_modulo_symmetry: bool
+    error_mm: float  # arc length from the estimated final contact to the true one
+    estimate_part_s_mm: float
+    true_part_s_mm: float
+    pose_angle_error_deg: float
+    pose_shift_error_mm: float  # how far the estimated pose puts the part's centroid from the truth
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+
+
+def score_estimate(
+    model: RollingModel, result: LocalizationResult, real: Part, placed: Part, rotation_rad: float,
+    shift_mm: tuple[float, float], true_final_s_mm: float, *, judge_on_real: bool = False,
+) -> Score:
+    """Score the chosen candidate against the true placement (`placed` = `real` turned and shifted).
+
+    `judge_on_real`: the known model only approximates the real part (a traced contour), so the estimate
+    is judged by where its pose puts its final contact on the real part."""
+    best = result.estimate.best
+    assert best is not None
+    est_s = best.final_part_s_mm
+    if judge_on_real:
+        yaw = result.final_pose[2]
+        sigma = model.sigma_at(math.radians(yaw) - best.rotation_rad)
+        world_pt = best.pose.apply(model.point(sigma))
+        est_s = float(placed.curve.project(world_pt).s_mm[0])
+    period = real.perimeter_mm
+    err = float(circular_distance(est_s, true_final_s_mm, period))
+    ok = err <= SUCCESS_RADIUS_MM
+    ok_sym = ok
+    if model.symmetry >= 2:
+        fold = period / model.symmetry
+        ok_sym = float(circular_distance(est_s % fold, true_final_s_mm % fold, fold)) <= SUCCESS_RADIUS_MM
+    truth_pose = true_pose(real, rotation_rad, shift_mm)
+    angle_err = abs((math.degrees(best.pose.angle_rad - truth_pose.angle_rad) + 180.0) % 360.0 - 180.0)
+    centre = real.curve.polyline().mean(axis=0)
+    shift_err = float(np.hypot(*(best.pose.apply(centre) - truth_pose.apply(centre))[0]))
+    return Score(ok, ok_sym, err, float(est_s), float(true_final_s_mm), angle_err, shift_err)
 
 
 def trial_setups(part: Part, trials: int, seed: int) -> list[tuple[int, TrialSetup]]:

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
 from typing import Any
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Query, status
 
 from app.api.deps import services
 from app.schemas import ShapeDetail, ShapeSummary
+from app.schemas_jaw import SegmentsOut, SegmentsRequest
 from app.shapes import ShapeConflict
 from fitting.parts import Part, PartError
+from fitting.segments import curve_boundary, find_segments
 
 router = APIRouter(tags=["shapes"])
 
@@ -69,3 +73,36 @@ async def post_shape(spec: Any = Body(..., examples=[PART_EXAMPLE]), svc=Depends
     except (TypeError, ValueError) as exc:  # a field of the wrong type that the part checks let through
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"invalid part JSON: {exc}") from None
     return detail(part, 1.0)
+
+
+@router.post(
+    "/shapes/{name}/segments", response_model=SegmentsOut,
+    summary="Every boundary segment with arc length L and total curvature θ (the matching alone, no robot)",
+    responses={404: {"description": "no such shape"},
+               422: {"description": "L ≤ 0, L not shorter than the perimeter, or θ not finite"}},
+)
+async def post_segments(
+    name: str, body: SegmentsRequest = Body(..., examples=[{"length_mm": 40.0, "total_curvature_rad": 0.8}]),
+    svc=Depends(services),
+) -> dict[str, Any]:
+    """θ is the change of the tangent angle along the order of the part's points (counter-clockwise for the
+    built-in parts, so a convex stretch has θ > 0). Every match is returned, none missed up to the
+    0.05 mm table resolution (Jia 2001); `start_s_mm` is the arc length from the outline's first point."""
+    try:
+        part = svc.shapes.get(name)
+    except KeyError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.args[0]) from None
+    try:
+        return await asyncio.to_thread(_segments, part, body)
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+
+
+def _segments(part: Part, body: SegmentsRequest) -> dict[str, Any]:
+    boundary = curve_boundary(part.curve)  # cached per part after the first call
+    t0 = time.perf_counter()
+    found = find_segments(boundary, body.length_mm, body.total_curvature_rad, tolerance_rad=body.tolerance_rad)
+    compute_ms = (time.perf_counter() - t0) * 1000.0
+    return {"shape": part.name, "perimeter_mm": part.perimeter_mm, "length_mm": body.length_mm,
+            "total_curvature_rad": body.total_curvature_rad, "segments": [s.to_json() for s in found],
+            "compute_ms": round(compute_ms, 3)}

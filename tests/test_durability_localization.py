@@ -1,0 +1,51 @@
+"""Kill -9 mid-localization: a real `touchtrace serve` process is killed with SIGKILL while the jaw rolls;
+after a restart the localization is `interrupted` and the rolls stored before the kill are there."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.loc_api_support import calibration_json, wait_rolls
+from tests.test_durability import _free_port, _serve, _wait_healthy
+
+
+@pytest.mark.asyncio
+async def test_sigkill_mid_localization_keeps_the_rolls_stored_before_it(tmp_path: Path) -> None:
+    db, log, port = tmp_path / "touchtrace.sqlite3", tmp_path / "serve.log", _free_port()
+    base = f"http://127.0.0.1:{port}"
+    proc = _serve(db, port, log)
+    try:
+        await _wait_healthy(base, proc, log)
+        async with httpx.AsyncClient(base_url=base, timeout=10) as client:
+            r = await client.post("/api/calibrations/wrist", json={"calibration": calibration_json()})
+            assert r.status_code == 201
+            loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 7})).json()
+            live = await wait_rolls(client, loc["id"], 1, timeout_s=90)
+            assert live["state"] == "running", live["reason"]
+            await asyncio.sleep(0.5)  # the record is rewritten within 0.1 s of a roll
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+    proc = _serve(db, port, log)
+    try:
+        await _wait_healthy(base, proc, log)
+        async with httpx.AsyncClient(base_url=base, timeout=10) as client:
+            after = (await client.get(f"/api/localizations/{loc['id']}")).json()
+            cal = (await client.get("/api/calibrations/wrist")).json()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0, log.read_text()
+    assert after["state"] == "interrupted" and "still running" in after["reason"]
+    assert after["ended_at"] is not None
+    assert len(after["rolls"]) >= 1
+    assert after["rolls"][: len(live["rolls"])] == live["rolls"]
+    assert [c["state"] for c in cal] == ["completed"]
