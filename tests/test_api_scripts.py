@@ -67,3 +67,29 @@ async def test_lab_pc_scripts(tmp_path: Path) -> None:
 
         code, out, err = await _script(host, "stop_run.sh", "999", cwd=tmp_path)
         assert code == 1 and "HTTP 404" in err and "no run 999" in err
+
+
+@pytest.mark.asyncio
+async def test_lab_pc_scripts_for_the_jaw(tmp_path: Path) -> None:
+    require_or_skip(shutil.which("curl") is not None, "curl")
+    settings = fast_settings(tmp_path, time_scale=20.0)
+    async with live_server(settings) as host:
+        code, out, err = await _script(host, "localize.sh", "bean", cwd=tmp_path)
+        assert code == 1 and "HTTP 409" in err and "not calibrated" in err
+
+        code, out, err = await _script(host, "calibrate_wrist.sh", cwd=tmp_path)
+        assert code == 0, err
+        verification = json.loads(out)
+        assert len(verification["positions_mm"]) == 17 and verification["summary"]["max_abs_error_mm"] < 1.0
+
+        code, out, err = await _script(host, "localize.sh", "bean", "ours", "45", cwd=tmp_path)
+        assert code == 0, err
+        pose = json.loads(out)
+        assert set(pose) == {"angle_deg", "tx_mm", "ty_mm"} and "completed" in err
+
+        code, out, err = await _script(host, "segments.sh", "cam", "40", "0.8", cwd=tmp_path)
+        assert code == 0, err
+        segments = json.loads(out)
+        assert segments and all(s["end_s_mm"] - s["start_s_mm"] == pytest.approx(40.0) for s in segments)
+        code, out, err = await _script(host, "segments.sh", "cam", "0", "0.8", cwd=tmp_path)
+        assert code == 1 and "HTTP 422" in err and "> 0" in err
