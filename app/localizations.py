@@ -27,7 +27,7 @@ from app.procedures import end_task, halt_robot
 from app.records import ProcedureRecords
 from app.shapes import ShapeRegistry
 from app.storage import Storage
-from app.streams import EventChannel, ProcedureChannel
+from app.streams import EventChannel, ProcedureChannel, json_safe
 from app.wrist_calibrations import WristCalibrationManager
 from drivers.errors import DeviceError
 from fitting.known_parts import TRACED_MODEL_SIGMA_MM, part_from_contour
@@ -314,7 +314,7 @@ class LocalizationManager:
         elif isinstance(ev, BeliefUpdate):
             self._new_rolls(live)
             belief = live.procedure.belief
-            live.estimate = belief.to_json() if belief is not None else None
+            live.estimate = json_safe(belief.to_json()) if belief is not None else None
             live.dirty = True
             ch.publish("belief", {"t_s": round(ev.t_s, 4), "rolls": ev.rolls, "confidence": round(ev.confidence, 6),
                                   "candidates": ev.candidates, "best_part_s_mm": ev.best_part_s_mm,
@@ -325,7 +325,7 @@ class LocalizationManager:
         proc = live.procedure
         slope = proc.calibration.s1_slope_v_per_mm
         for roll in proc.rolls[len(live.rolls):]:
-            obs = roll.observation(proc.errors, slope).to_json()
+            obs = json_safe(roll.observation(proc.errors, slope).to_json())
             item = {"index": roll.index, "steps": roll.steps, "direction": obs["direction"],
                     "theta_rad": obs["theta_rad"], "length_mm": obs["length_mm"], "sigma_mm": obs["sigma_mm"],
                     "start_contact_mm": obs["start_contact_mm"], "end_contact_mm": obs["end_contact_mm"]}
@@ -358,7 +358,7 @@ class LocalizationManager:
             self._new_rolls(live)
             result: LocalizationResult | None = proc.result if proc.state is RunState.COMPLETED else None
             if result is not None:
-                live.estimate = result.estimate.to_json()
+                live.estimate = json_safe(result.estimate.to_json())
                 live.truth = self._score(live, result)
             live.progress = 1.0 if result is not None else live.progress
             state = proc.state.value if proc.state is not RunState.RUNNING else RunState.FAILED.value
@@ -387,8 +387,9 @@ class LocalizationManager:
         placed = transformed_part(req.real, rotation, shift)
         score = score_estimate(live.procedure.model, result, req.real, placed, rotation, shift, true_s,
                                judge_on_real=req.header["part_source"] == "run")
-        return {"rotation_deg": round(math.degrees(rotation) % 360.0, 4), "shift_mm": [round(v, 3) for v in shift],
-                "pose": true_pose(req.real, rotation, shift).to_json(), **score.to_json()}
+        return json_safe({"rotation_deg": round(math.degrees(rotation) % 360.0, 4),
+                          "shift_mm": [round(v, 3) for v in shift],
+                          "pose": true_pose(req.real, rotation, shift).to_json(), **score.to_json()})
 
     # -- views ----------------------------------------------------------------------------------------------
     def _result(self, live: LiveLocalization) -> dict[str, Any]:
@@ -401,10 +402,10 @@ class LocalizationManager:
                      "robot_pose": [round(v, 4) for v in result.final_pose]}
         figures = {"wall_s": round(time.monotonic() - live.t0_wall, 3)}
         if result is not None:
-            figures.update({k: v for k, v in result.to_json().items() if k != "estimate"})
-        return {"progress": live.progress, "rolls": live.rolls, "roll_steps": live.roll_steps,
-                "estimate": live.estimate, "pose": pose, "final_contact": final, "truth": live.truth,
-                "figures": figures}
+            figures.update(json_safe({k: v for k, v in result.to_json().items() if k != "estimate"}))
+        return json_safe({"progress": live.progress, "rolls": live.rolls, "roll_steps": live.roll_steps,
+                          "estimate": live.estimate, "pose": pose, "final_contact": final, "truth": live.truth,
+                          "figures": figures})
 
     def _status_live(self, live: LiveLocalization, *, outline: bool = False) -> dict[str, Any]:
         row = dict(live.row)

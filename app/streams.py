@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +31,17 @@ PUMP_YIELD_EVERY = 32  # messages a sender sends before it lets other tasks run
 
 def dumps(obj: Any) -> str:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
+def json_safe(obj: Any) -> Any:
+    """A copy with every non-finite float as None (JSON has no NaN or infinity), and tuples as lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def with_type(kind: str, body_json: str) -> str:
@@ -287,7 +299,7 @@ class ProcedureChannel(Channel):
         return head[:-1] + ',"events":[' + ",".join(self.events) + "]}"
 
     def publish(self, kind: str, body: dict[str, Any]) -> None:
-        msg = dumps({"type": kind, **body})
+        msg = dumps(json_safe({"type": kind, **body}))
         self.events.append(msg)
         self.broadcast(msg)
 

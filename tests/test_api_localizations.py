@@ -239,3 +239,17 @@ async def test_shutdown_during_a_localization_marks_it_interrupted(tmp_path: Pat
         final = (await client.get(f"/api/localizations/{loc['id']}")).json()
     assert final["state"] == "interrupted" and "shut down" in final["reason"]
     assert len(final["rolls"]) >= 1
+
+
+@pytest.mark.asyncio
+async def test_the_seed_method_runs_through_the_service_with_its_two_rolls(tmp_path: Path) -> None:
+    async with api_client(_settings(tmp_path)) as client:
+        await upload_calibration(client)
+        r = await client.post("/api/localizations", json={"shape": "wooden-b", "method": "seed", "placement_seed": 3})
+        assert r.status_code == 201, r.text
+        final = await wait_done(client, f"/api/localizations/{r.json()['id']}")
+    assert final["state"] == "completed", final["reason"]
+    assert final["method"] == "seed" and final["estimate"]["method"] == "seed"
+    assert len(final["rolls"]) == 2
+    assert sum(abs(roll["theta_rad"]) for roll in final["rolls"]) == pytest.approx(math.radians(90.0), abs=0.01)
+    assert final["estimate"]["candidates"] and final["truth"] is not None
