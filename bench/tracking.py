@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -32,6 +31,9 @@ from tracking.calibration import run_calibration_virtual
 from tracking.metrics import contour_errors
 from tracking.params import DEFAULT_ESTIMATOR, ESTIMATORS, TrackingParams
 from tracking.virtual import run_virtual
+
+sys.path.append(str(Path(__file__).resolve().parent))  # last: bench/*.py must not shadow the packages
+from machine_info import machine
 
 SPEEDS = (0.3, 1.0, 5.0, 10.0, 20.0, 40.0)
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -59,16 +61,6 @@ def one_run(job: tuple[str, str, float, int, dict[str, Any]]) -> dict[str, Any]:
         "perimeter_mm": part.perimeter_mm, "wall_s": result.wall_s,
         "compute_p50_ms": c["p50"], "compute_p99_ms": c["p99"], "compute_max_ms": c["max"],
         "samples": result.samples,
-    }
-
-
-def machine() -> dict[str, Any]:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {
-        "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(), "cpu_count": os.cpu_count(), "numpy": np.__version__,
-        "load_average": [round(v, 2) for v in load],
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
 
 
