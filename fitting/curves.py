@@ -12,6 +12,7 @@ onto the two neighbouring chords; with 0.05 mm chords the sagitta error is below
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -59,6 +60,14 @@ class ClosedCurve(ABC):
         self.area_mm2 = abs(area)
         self.orientation = 1 if area > 0 else -1
         self._poly_normal = self.outward_normal(self._poly_s)
+        # project_one works on plain Python floats: indexing numpy arrays one scalar at a time costs
+        # more than the arithmetic itself in the simulator's per-sample loop
+        self._scalar_rows = [
+            (float(ax), float(ay), float(cx), float(cy), float(l2), math.sqrt(float(l2)), float(s0))
+            for (ax, ay), (cx, cy), l2, s0 in zip(
+                self._poly.tolist(), self._chord.tolist(), self._chord_len2.tolist(), self._poly_s.tolist(), strict=True
+            )
+        ]
         self.has_concavity = bool(np.any(self.convex_curvature(self._poly_s) < 0))
 
     # -- parameterisation supplied by subclasses --------------------------------------------
@@ -161,26 +170,25 @@ class ClosedCurve(ABC):
         The normal is the chord normal of the dense polyline, within kappa*h/2 of the true one.
         """
         _, i = self._tree.query((x_mm, y_mm))
-        n = len(self._poly)
-        best = (np.inf, 0.0, 0.0, 0.0, 0)
+        rows = self._scalar_rows
+        n = len(rows)
+        best_d2, best = math.inf, (0.0, 0.0, 0.0, rows[0])
         for j in (int(i) - 1, int(i)):
-            j %= n
-            ax, ay = self._poly[j]
-            cx, cy = self._chord[j]
-            t = ((x_mm - ax) * cx + (y_mm - ay) * cy) / self._chord_len2[j]
+            row = rows[j % n]
+            ax, ay, cx, cy, l2 = row[0], row[1], row[2], row[3], row[4]
+            t = ((x_mm - ax) * cx + (y_mm - ay) * cy) / l2
             t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
             px, py = ax + t * cx, ay + t * cy
             d2 = (x_mm - px) ** 2 + (y_mm - py) ** 2
-            if d2 < best[0]:
-                best = (d2, px, py, t, j)
-        d2, px, py, t, j = best
-        cx, cy = self._chord[j]
-        norm = np.sqrt(self._chord_len2[j])
-        nx, ny = self.orientation * cy / norm, -self.orientation * cx / norm
-        dist = np.sqrt(d2)
+            if d2 < best_d2:
+                best_d2, best = d2, (px, py, t, row)
+        px, py, t, (_, _, cx, cy, _, norm, s0) = best
+        o = self.orientation
+        nx, ny = o * cy / norm, -o * cx / norm
+        dist = math.sqrt(best_d2)
         if (x_mm - px) * nx + (y_mm - py) * ny < 0:
             dist = -dist
-        s = (self._poly_s[j] + t * np.sqrt(self._chord_len2[j])) % self.perimeter_mm
+        s = (s0 + t * norm) % self.perimeter_mm
         return float(s), float(px), float(py), float(dist), float(nx), float(ny)
 
     def points_within(self, x_mm: float, y_mm: float, radius_mm: float) -> list[tuple[float, float, float, float, float]]:
