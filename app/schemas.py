@@ -30,6 +30,8 @@ class Health(BaseModel):
     devices: dict[str, Any]
     active_run_id: int | None
     active_calibration_id: int | None
+    active_wrist_calibration_id: int | None = None
+    active_localization_id: int | None = None
 
 
 # -- shapes ---------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.loc_api_support import upload_calibration
 from tests.svc_support import api_client, fast_settings
 from tracking.params import DEFAULT_ESTIMATOR, ESTIMATORS
 
@@ -25,7 +26,9 @@ async def test_health_reports_service_database_and_devices(tmp_path: Path) -> No
         assert h["devices"]["joystick"]["url"].startswith("/dev/")
         assert h["devices"]["robot"]["connected"] is True
         assert h["devices"]["robot"]["hello"].startswith("cobra600-sim")
-        assert h["active_run_id"] is None
+        assert h["devices"]["wrist"]["configured"] is True and h["devices"]["wrist"]["connected"] is True
+        assert h["devices"]["wrist"]["url"].startswith("/dev/")
+        assert h["active_run_id"] is None and h["active_localization_id"] is None
 
 
 @pytest.mark.asyncio
@@ -41,12 +44,30 @@ async def test_health_degrades_when_a_device_drops(tmp_path: Path) -> None:
 
 
 @pytest.mark.asyncio
+async def test_health_degrades_when_the_wrist_daq_drops(tmp_path: Path) -> None:
+    async with api_client(fast_settings(tmp_path, reconnect_interval_s=60)) as client:
+        svc = client.services  # type: ignore[attr-defined]
+        await upload_calibration(client)
+        await svc.cell.wrist.close()
+        h = (await client.get("/api/health")).json()
+        assert h["status"] == "degraded" and h["devices"]["wrist"]["connected"] is False
+        assert h["devices"]["joystick"]["connected"] is True
+        r = await client.post("/api/localizations", json={"shape": "bean"})
+        assert r.status_code == 503 and "wrist DAQ is not connected" in r.json()["detail"]
+        r = await client.post("/api/calibrations/wrist", json={})
+        assert r.status_code == 503
+        assert (await client.get("/api/localizations")).json() == []
+
+
+@pytest.mark.asyncio
 async def test_openapi_docs_dashboard_and_estimators(tmp_path: Path) -> None:
     async with api_client(fast_settings(tmp_path)) as client:
         spec = (await client.get("/openapi.json")).json()
         for path in ("/api/health", "/api/shapes", "/api/shapes/{name}", "/api/runs", "/api/runs/{run_id}",
                      "/api/runs/{run_id}/stop", "/api/runs/{run_id}/points", "/api/runs/{run_id}/fits",
-                     "/api/fits/{fit_id}", "/api/calibrations"):
+                     "/api/fits/{fit_id}", "/api/calibrations", "/api/calibrations/wrist",
+                     "/api/calibrations/wrist/{cal_id}", "/api/localizations", "/api/localizations/{loc_id}",
+                     "/api/localizations/{loc_id}/stop", "/api/shapes/{name}/segments"):
             assert path in spec["paths"], path
         assert (await client.get("/docs")).status_code == 200
         index = await client.get("/")
@@ -63,6 +84,7 @@ async def test_a_dropped_device_is_reconnected_while_the_cell_is_idle(tmp_path: 
     async with api_client(fast_settings(tmp_path, reconnect_interval_s=0.2)) as client:
         svc = client.services  # type: ignore[attr-defined]
         await svc.cell.joystick.close()
+        await svc.cell.wrist.close()
         await svc.cell.cell.drop_robot_connection()
         for _ in range(50):
             h = (await client.get("/api/health")).json()
@@ -71,3 +93,4 @@ async def test_a_dropped_device_is_reconnected_while_the_cell_is_idle(tmp_path: 
             await asyncio.sleep(0.1)
         assert h["status"] == "ok", h["devices"]
         assert h["devices"]["joystick"]["stats"]["frames"] > 0
+        assert h["devices"]["wrist"]["connected"] is True

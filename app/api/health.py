@@ -21,7 +21,10 @@ async def health(svc=Depends(services)) -> Health:
     except sqlite3.Error as exc:
         db_ok, db_error = False, str(exc)
     devices = svc.cell.status()
-    devices_ok = devices["joystick"]["connected"] and devices["robot"]["connected"]
+    wrist = devices["wrist"]
+    devices_ok = devices["joystick"]["connected"] and devices["robot"]["connected"] and (
+        wrist["connected"] or not wrist["configured"]  # a cell without the jaw is whole without it
+    )
     return Health(
         status="ok" if db_ok and devices_ok else "degraded",
         service={
@@ -37,4 +40,6 @@ async def health(svc=Depends(services)) -> Health:
         devices=devices,
         active_run_id=svc.runs.active_run_id,
         active_calibration_id=svc.calibrations.active_id,
+        active_wrist_calibration_id=svc.wrist_calibrations.active_id,
+        active_localization_id=svc.localizations.active.id if svc.localizations.active else None,
     )
