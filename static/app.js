@@ -71,6 +71,7 @@ function showTab(id) {
   for (const b of document.querySelectorAll("#tabs button")) b.setAttribute("aria-selected", String(b.dataset.target === id));
   if (id === "panel-history") loadHistory();
   if (id === "panel-calibration") loadCalibrations();
+  document.dispatchEvent(new CustomEvent("touchtrace:tab", { detail: id })); // other panels' scripts listen
   requestDraw();
 }
 
@@ -423,11 +424,14 @@ function connectEvents() {
 }
 
 function onEvent(msg) {
+  document.dispatchEvent(new CustomEvent("touchtrace:event", { detail: msg })); // e.g. static/localize.js
   if (msg.type === "status") {
     const d = msg.devices;
     $("#hardware").textContent = d.simulated ? `simulated cell ×${d.time_scale}` : "real cell";
     $("#dev-joystick").className = `badge ${d.joystick.connected ? "on" : "off"}`;
     $("#dev-robot").className = `badge ${d.robot.connected ? "on" : "off"}`;
+    const wrist = $("#dev-wrist");
+    if (wrist && d.wrist) { wrist.hidden = false; wrist.className = `badge ${d.wrist.connected ? "on" : "off"}`; }
     state.stick = msg.stick;
     const active = msg.active_run;
     state.activeRunId = active ? active.id : null;
@@ -621,6 +625,9 @@ function setupCalibration() {
     }
   });
 }
+
+// shared with the other panels' scripts (static/localize.js)
+window.touchtrace.util = { $, api, say, fmt, wsUrl };
 
 // -- start --------------------------------------------------------------------------------------------------------------
 setupTabs();

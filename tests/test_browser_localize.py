@@ -1,0 +1,187 @@
+"""The dashboard's Localize tab in real headless Chromium (the system's, driven by Playwright): a 409's
+detail shown, an uploaded wrist calibration's Figure 6 verification, a localization of the bean started
+from the form with its rolls and candidates drawn on the canvas (seed Figure 9), its stream dropped and
+resumed without loss, its end in the history, the matching alone, and the Calibrate button's progress."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import httpx
+import pytest
+
+from fitting.library import get_builtin
+from tests.conftest import require_or_skip
+from tests.loc_api_support import LOC_TIME_SCALE, calibration_json, wait_done
+from tests.svc_support import fast_settings, live_server, stored_run
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+
+# Canvas pixels close to a colour: the candidates' orange (#e36209), the contacts' blue (#1f6feb).
+COUNT_COLOUR = """([id, r, g, b]) => {
+  const c = document.getElementById(id);
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let n = 0;
+  for (let i = 0; i < d.length; i += 4) {
+    if (Math.abs(d[i] - r) < 40 && Math.abs(d[i + 1] - g) < 40 && Math.abs(d[i + 2] - b) < 40) n++;
+  }
+  return n;
+}"""
+ORANGE = (0xE3, 0x62, 0x09)
+BLUE = (0x1F, 0x6F, 0xEB)
+LOC = "window.touchtrace.loc"
+
+
+@pytest.mark.browser
+@pytest.mark.asyncio
+async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Path) -> None:
+    require_or_skip(shutil.which("chromium") is not None, "chromium")
+    from playwright.async_api import TimeoutError as PageTimeout
+    from playwright.async_api import async_playwright, expect
+
+    # Chromium shares the two cores with the simulated cell and the service: a longer device timeout
+    # than the lab's 1 s, so a busy machine does not fail the procedure with a late reply
+    settings = fast_settings(tmp_path, time_scale=LOC_TIME_SCALE, device_timeout_s=5.0)
+    _, outline = get_builtin("bean").curve.sample(0.5)
+    run_id = await stored_run(settings.db_path, "bean", outline)  # a traced contour to offer as a known part
+    async with live_server(settings) as host:
+        rest = httpx.AsyncClient(base_url=f"http://{host}", timeout=30)
+        async with async_playwright() as pw:
+            browser = await pw.chromium.launch(executable_path=shutil.which("chromium") or CHROMIUM,
+                                               args=CHROMIUM_ARGS, headless=True)
+            try:
+                page = await browser.new_page(viewport={"width": 1400, "height": 1100})
+                errors: list[str] = []
+                page.on("pageerror", lambda exc: errors.append(str(exc)))
+                await page.goto(f"http://{host}/")
+                await expect(page.locator("#dev-wrist")).to_have_class("badge on", timeout=10_000)
+                await page.click("#tabs button:has-text('Localize')")
+                await expect(page.locator("#loc-part option[value='shape:bean']")).to_have_count(1)
+                await expect(page.locator(f"#loc-part option[value='run:{run_id}']")).to_have_text(
+                    f"contour of run #{run_id} (bean)")
+                await expect(page.locator("#loc-seed-label")).to_be_visible()  # simulated cell
+
+                # no wrist calibration yet: the API's 409 detail is shown, nothing starts
+                await page.select_option("#loc-part", "shape:bean")
+                await page.click("#loc-start")
+                msg = page.locator("#loc-message")
+                await expect(msg).to_contain_text("409", timeout=10_000)
+                await expect(msg).to_contain_text("not calibrated")
+                await expect(msg).to_have_class("message error")
+                assert (await rest.get("/api/localizations")).json() == []
+
+                # a calibration measured elsewhere, uploaded: its Figure 6 verification is shown
+                r = await rest.post("/api/calibrations/wrist", json={"calibration": calibration_json()})
+                assert r.status_code == 201, r.text
+                uploaded = r.json()
+                await expect(page.locator("#wrist-summary")).to_contain_text(f"#{uploaded['id']}", timeout=10_000)
+                await expect(page.locator("#wrist-verification tbody tr")).to_have_count(17)
+                shown = await page.evaluate(f"() => {LOC}.wrist.verification")
+                summary = uploaded["verification"]["summary"]
+                assert shown["max_error_mm"] == pytest.approx(summary["max_abs_error_mm"])
+                assert shown["rms_error_mm"] == pytest.approx(summary["rms_error_mm"])
+
+                # a localization of the bean from the form, at a fixed (seeded) hidden placement
+                orange0 = await page.evaluate(COUNT_COLOUR, ["loc-canvas", *ORANGE])
+                await page.select_option("#loc-method", "ours")
+                await page.fill("#loc-yaw", "15")
+                await page.fill("#loc-seed", "1")
+                await page.click("#loc-start")
+                await expect(page.locator("#loc-state")).to_have_text("running", timeout=10_000)
+                await expect(page.locator("#loc-stop")).to_be_enabled()
+                loc_id = (await rest.get("/api/localizations")).json()[0]["id"]
+                params = (await rest.get(f"/api/localizations/{loc_id}")).json()["params"]
+                assert params["approach_yaw_deg"] == 15 and params["method"] == "ours"
+                try:
+                    await page.wait_for_function(
+                        f"() => {LOC}.rollsDrawn >= 1 && {LOC}.candidatesDrawn >= 1", timeout=60_000)
+                except PageTimeout:
+                    seen = await page.evaluate(
+                        f"() => ({{rolls: {LOC}.rolls.length, drawn: {LOC}.candidatesDrawn,"
+                        f" stream: {LOC}.streamStatus, events: {LOC}.events.length}})")
+                    raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}") from None
+                await page.wait_for_timeout(200)  # one frame at least
+                assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *ORANGE]) > orange0 + 50
+                assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *BLUE]) > 50
+                assert await page.locator("#loc-candidates tbody tr").count() >= 1
+                await expect(page.locator("#loc-candidates tbody tr.chosen")).to_have_count(1)
+
+                # the server drops the stream: the page reconnects and its new snapshot carries on
+                channel = await host.services.localizations.channel(loc_id)
+                assert channel.end_message is None and channel.subscribers  # one roll is never enough here
+                for sub in list(channel.subscribers):
+                    sub.drop("dropped by the test")
+                await page.wait_for_function(f"() => {LOC}.reconnects >= 1", timeout=10_000)
+
+                # the end: drawn as Figure 9, in the history with its state and the simulation's truth
+                await page.wait_for_function(f"() => {LOC}.ended", timeout=60_000)
+                final = await wait_done(rest, f"/api/localizations/{loc_id}", timeout_s=10)
+                await expect(page.locator("#loc-state")).to_have_text(final["state"])
+                assert final["state"] == "completed", final["reason"]
+                assert await page.evaluate(f"() => {LOC}.events.length") == len(channel.events)  # none lost or doubled
+                assert await page.evaluate(f"() => {LOC}.rolls.length") == final["counters"]["rolls"]
+                assert await page.evaluate(f"() => {LOC}.rollsDrawn") == final["counters"]["rolls"]
+                await expect(page.locator("#loc-rolls tbody tr")).to_have_count(final["counters"]["rolls"])
+                est = final["estimate"]
+                await expect(page.locator("#loc-candidates tbody tr")).to_have_count(len(est["candidates"]))
+                assert await page.evaluate(f"() => {LOC}.candidatesDrawn") == len(est["candidates"])
+                truth = final["truth"]
+                await expect(page.locator("#loc-c-truth")).to_contain_text("success" if truth["success"] else "miss")
+                await expect(page.locator("#loc-start")).to_be_enabled()
+                row = page.locator("#loc-history tbody tr").first
+                await expect(row).to_contain_text(f"#{loc_id}", timeout=10_000)
+                for text in ("bean", final["state"], "ours", "yes" if truth["success"] else "no"):
+                    await expect(row).to_contain_text(text)
+
+                # the matching alone: every segment the API returns, highlighted on the outline
+                await page.select_option("#match-shape", "bean")
+                await page.fill("#match-length", "30")
+                await page.fill("#match-theta", "0.5")
+                orange0 = await page.evaluate(COUNT_COLOUR, ["match-canvas", *ORANGE])
+                await page.click("#match-run")
+                expected = (await rest.post("/api/shapes/bean/segments",
+                                            json={"length_mm": 30, "total_curvature_rad": 0.5})).json()
+                n = len(expected["segments"])
+                assert n >= 2
+                await expect(page.locator("#match-message")).to_contain_text(f"{n} segments")
+                assert await page.evaluate(f"() => {LOC}.matching.segments.length") == n
+                await page.wait_for_timeout(100)
+                assert await page.evaluate(COUNT_COLOUR, ["match-canvas", *ORANGE]) > orange0 + 50
+                await page.fill("#match-length", "0")
+                await page.click("#match-run")
+                await expect(page.locator("#match-message")).to_contain_text("422")
+                await expect(page.locator("#match-message")).to_have_class("message error")
+                # last, the Calibrate button: a measured calibration and its progress over /api/events,
+                # stopped after a while to keep the test short
+                await page.click("#wrist-calibrate")
+                await expect(page.locator("#wrist-progress")).to_be_visible(timeout=10_000)
+                await expect(page.locator("#wrist-calibrate")).to_be_disabled()
+                await page.wait_for_function(f"() => {LOC}.wrist.progress > 0", timeout=20_000)
+                await expect(page.locator("#wrist-message")).to_contain_text("running")
+                # meanwhile a localization of the traced contour is refused (the robot is busy): the
+                # request names the run, the page shows the 409's detail
+                await page.select_option("#loc-part", f"run:{run_id}")
+                async with page.expect_request(
+                    lambda q: q.url.endswith("/api/localizations") and q.method == "POST"
+                ) as request:
+                    await page.click("#loc-start")
+                body = (await request.value).post_data_json
+                assert body["run_id"] == run_id and "shape" not in body
+                await expect(msg).to_contain_text("409", timeout=10_000)
+                await expect(msg).to_contain_text("busy")
+                cal_id = (await rest.get("/api/calibrations/wrist")).json()[0]["id"]
+                r = await rest.post(f"/api/calibrations/wrist/{cal_id}/stop")
+                assert r.status_code == 200, r.text
+                await expect(page.locator("#wrist-message")).to_contain_text(f"#{cal_id} stopped", timeout=10_000)
+                await expect(page.locator("#wrist-progress")).to_be_hidden()
+                await expect(page.locator("#wrist-summary")).to_contain_text(f"#{uploaded['id']}")  # still the newest completed
+
+                assert errors == []
+            finally:
+                await browser.close()
+                await rest.aclose()
