@@ -16,10 +16,11 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from drivers.line_codec import SEQ_MODULO, LineParser
+
 RATE_MIN_HZ = 10
 RATE_MAX_HZ = 1000
 RATE_DEFAULT_HZ = 100
-SEQ_MODULO = 1 << 16
 UNITS_PER_G = 10  # fx, fy travel in 0.1 g
 _MAX_UNITS = 999_999  # six digits
 
@@ -27,8 +28,6 @@ _MAX_UNITS = 999_999  # six digits
 _FRAME_RE = re.compile(rb"J(,(\d{1,5}),(-?\d{1,6}),(-?\d{1,6}))\*([0-9A-Fa-f]{2})$")
 # A reply likewise ends its line; what comes before it on the line is garbage.
 _REPLY_RE = re.compile(rb"(OK|ERR(?: ([\x20-\x7e]*))?)$")
-_MAX_PENDING = 256  # a line longer than this is garbage: keep only its tail
-_KEEP_TAIL = 64
 _MAX_COMMAND_LINE = 128
 
 
@@ -43,17 +42,6 @@ class Frame:
 class Reply:
     ok: bool
     text: str  # "" for OK; the message of an ERR
-
-
-@dataclass
-class StreamCounters:
-    """What a parser has seen. A bad-checksum frame counts in `bad_checksum`, not in `garbage_bytes`."""
-
-    frames: int = 0
-    bad_checksum: int = 0
-    seq_gaps: int = 0
-    garbage_bytes: int = 0
-    replies: int = 0
 
 
 def checksum(body: bytes) -> int:
@@ -96,36 +84,8 @@ def encode_err(text: str) -> bytes:
     return b"ERR " + clean.encode("ascii") + b"\r\n"
 
 
-class FrameParser:
+class FrameParser(LineParser["Frame | Reply"]):
     """Incremental parser of the sensor's byte stream: feed bytes, get frames and replies."""
-
-    def __init__(self) -> None:
-        self.counters = StreamCounters()
-        self._pending = bytearray()
-        self._last_seq: int | None = None
-
-    def reset_sequence(self) -> None:
-        """Forget the last seq (after a flush or a reopen): the next frame starts a new run."""
-        self._last_seq = None
-
-    def feed(self, data: bytes) -> list[Frame | Reply]:
-        self._pending += data
-        out: list[Frame | Reply] = []
-        start = 0
-        while True:
-            end = self._pending.find(b"\n", start)
-            if end < 0:
-                break
-            item = self._parse_line(bytes(self._pending[start:end]))
-            if item is not None:
-                out.append(item)
-            start = end + 1
-        del self._pending[:start]
-        if len(self._pending) > _MAX_PENDING:
-            drop = len(self._pending) - _KEEP_TAIL
-            self.counters.garbage_bytes += drop
-            del self._pending[:drop]
-        return out
 
     def _parse_line(self, line: bytes) -> Frame | Reply | None:
         """`line` without its `\\n`. Returns None for garbage and for a frame with a bad checksum."""
@@ -153,11 +113,7 @@ class FrameParser:
         return Reply(False, (match.group(2) or b"").decode("ascii").strip())
 
     def _accept(self, seq: int, fx: int, fy: int) -> Frame:
-        c = self.counters
-        c.frames += 1
-        if self._last_seq is not None and seq != (self._last_seq + 1) % SEQ_MODULO:
-            c.seq_gaps += 1
-        self._last_seq = seq
+        self._count_frame(seq)
         return Frame(seq, fx / UNITS_PER_G, fy / UNITS_PER_G)
 
 

@@ -18,15 +18,14 @@ import re
 from dataclasses import dataclass
 
 from drivers.joystick_codec import (
-    SEQ_MODULO,
     CommandSplitter,
     HostCommandError,
     Reply,
-    StreamCounters,
     checksum,
     encode_err,
     encode_ok,
 )
+from drivers.line_codec import SEQ_MODULO, LineParser
 
 __all__ = [
     "AVG_DEFAULT",
@@ -60,8 +59,6 @@ MAX_UNITS = 50_000  # 5 V
 
 _OUTPUT_RE = re.compile(rb"W(,(\d{1,5}),(\d{1,5}),(\d{1,5}))\*([0-9A-Fa-f]{2})$")
 _ERR_RE = re.compile(rb"ERR(?: ([\x20-\x7e]*))?")
-_MAX_PENDING = 256
-_KEEP_TAIL = 64
 
 
 @dataclass(frozen=True)
@@ -94,36 +91,12 @@ def encode_avg(n: int) -> bytes:
     return b"AVG %d\r\n" % n
 
 
-class OutputParser:
+class OutputParser(LineParser["WristOutput | Reply"]):
     """Incremental parser of the DAQ's byte stream: feed bytes, get outputs and replies.
 
     It resynchronises after garbage, drops outputs with a wrong checksum (counted in `bad_checksum`)
     and counts gaps in `seq`.
     """
-
-    def __init__(self) -> None:
-        self.counters = StreamCounters()
-        self._pending = bytearray()
-        self._last_seq: int | None = None
-
-    def reset_sequence(self) -> None:
-        self._last_seq = None
-
-    def feed(self, data: bytes) -> list[WristOutput | Reply]:
-        self._pending += data
-        out: list[WristOutput | Reply] = []
-        start = 0
-        while (end := self._pending.find(b"\n", start)) >= 0:
-            item = self._parse_line(bytes(self._pending[start:end]))
-            if item is not None:
-                out.append(item)
-            start = end + 1
-        del self._pending[:start]
-        if len(self._pending) > _MAX_PENDING:
-            drop = len(self._pending) - _KEEP_TAIL
-            self.counters.garbage_bytes += drop
-            del self._pending[:drop]
-        return out
 
     def _parse_line(self, line: bytes) -> WristOutput | Reply | None:
         size = len(line) + 1
@@ -148,11 +121,7 @@ class OutputParser:
             self.counters.garbage_bytes += size - match.start()
             return None
         seq = int(match.group(2))
-        c = self.counters
-        c.frames += 1
-        if self._last_seq is not None and seq != (self._last_seq + 1) % SEQ_MODULO:
-            c.seq_gaps += 1
-        self._last_seq = seq
+        self._count_frame(seq)
         return WristOutput(seq, v1 / UNITS_PER_V, v2 / UNITS_PER_V)
 
 
