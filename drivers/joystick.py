@@ -10,10 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.capture import SessionRecorder
 from drivers.errors import JoystickError
 from drivers.joystick_codec import Frame, FrameParser, encode_rate, encode_tare
-from drivers.serial_line import SerialLineClient, check_int_rate
+from drivers.serial_line import LineStats, SerialLineClient, check_int_rate
 
 
 @dataclass(frozen=True)
@@ -24,12 +23,7 @@ class JoystickReading:
     t_host_s: float  # loop.time() when the bytes of this frame arrived
 
 
-@dataclass(frozen=True)
-class JoystickStats:
-    frames: int  # good frames received
-    bad_checksum: int  # frames dropped for a wrong checksum
-    seq_gaps: int  # discontinuities in seq (a lost or dropped frame makes one)
-    garbage_bytes: int  # bytes that were neither a frame nor a reply
+JoystickStats = LineStats  # frames, bad_checksum, seq_gaps, garbage_bytes
 
 
 class JoystickClient(SerialLineClient[JoystickReading]):
@@ -38,32 +32,13 @@ class JoystickClient(SerialLineClient[JoystickReading]):
     device = "the joystick"
     refuser = "the sensor"
     capture_name = "joystick"
+    parser_factory = FrameParser
     refused_error = JoystickError
-
-    def __init__(
-        self,
-        url: str,
-        *,
-        baudrate: int = 115200,
-        frame_timeout_s: float = 0.5,
-        reply_timeout_s: float = 1.0,
-        open_timeout_s: float = 2.0,
-        queue_frames: int = 32,
-        capture: SessionRecorder | None = None,
-    ) -> None:
-        super().__init__(url, FrameParser(), baudrate=baudrate, frame_timeout_s=frame_timeout_s,
-                         reply_timeout_s=reply_timeout_s, open_timeout_s=open_timeout_s,
-                         queue_frames=queue_frames, capture=capture)
 
     def _reading(self, item: Any, t_host_s: float) -> JoystickReading | None:
         if isinstance(item, Frame):
             return JoystickReading(item.seq, item.fx_g, item.fy_g, t_host_s)
         return None
-
-    @property
-    def stats(self) -> JoystickStats:
-        c = self._parser.counters
-        return JoystickStats(c.frames, c.bad_checksum, c.seq_gaps, c.garbage_bytes)
 
     async def set_rate(self, hz: int) -> None:
         await self._command(encode_rate(check_int_rate(hz)), f"RATE {hz}")

@@ -14,6 +14,8 @@ import asyncio
 import collections
 import contextlib
 import functools
+from collections.abc import Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Generic, Protocol, Self, TypeVar
 
@@ -29,6 +31,14 @@ _CLOSE_TIMEOUT_S = 1.0
 _STREAM_LIMIT_BYTES = 1 << 16  # the StreamReader limit serial_asyncio.open_serial_connection uses
 
 ReadingT = TypeVar("ReadingT")
+
+
+@dataclass(frozen=True)
+class LineStats:
+    frames: int  # good frames received
+    bad_checksum: int  # frames dropped for a wrong checksum
+    seq_gaps: int  # discontinuities in seq (a lost or dropped frame makes one)
+    garbage_bytes: int  # bytes that were neither a frame nor a reply
 
 
 class _Reply(Protocol):
@@ -52,11 +62,11 @@ class SerialLineClient(Generic[ReadingT]):
     refuser = "the device"  # "the sensor refused TARE: under load"
     capture_name = "serial"  # the device's name in a captured session
     refused_error: type[DeviceError] = DeviceError
+    parser_factory: Callable[[], _Parser]  # the device's codec
 
     def __init__(
         self,
         url: str,
-        parser: _Parser,
         *,
         baudrate: int = 115200,
         frame_timeout_s: float = 0.5,
@@ -75,7 +85,7 @@ class SerialLineClient(Generic[ReadingT]):
         self.reply_timeout_s = reply_timeout_s
         self.open_timeout_s = open_timeout_s
         self.capture = capture  # records every byte on the line (drivers.capture)
-        self._parser = parser
+        self._parser = type(self).parser_factory()
         self._frames: collections.deque[ReadingT] = collections.deque(maxlen=queue_frames)
         self._latest: ReadingT | None = None
         self._frame_event = asyncio.Event()
@@ -164,6 +174,11 @@ class SerialLineClient(Generic[ReadingT]):
     @property
     def connected(self) -> bool:
         return self._task is not None and not self._task.done() and self._error is None
+
+    @property
+    def stats(self) -> LineStats:
+        c = self._parser.counters
+        return LineStats(c.frames, c.bad_checksum, c.seq_gaps, c.garbage_bytes)
 
     # -- frames ---------------------------------------------------------------------------------
     async def read(self) -> ReadingT:

@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.capture import SessionRecorder
 from drivers.errors import DeviceError, ProtocolError
-from drivers.serial_line import SerialLineClient, check_int_rate
+from drivers.serial_line import LineStats, SerialLineClient, check_int_rate
 from drivers.wrist_codec import AVG_MAX, AVG_MIN, OutputParser, WristOutput, encode_avg, encode_rate
 
 
@@ -28,12 +27,7 @@ class WristReading:
     t_host_s: float  # loop.time() when the bytes of this output arrived
 
 
-@dataclass(frozen=True)
-class WristStats:
-    frames: int
-    bad_checksum: int
-    seq_gaps: int
-    garbage_bytes: int
+WristStats = LineStats  # frames, bad_checksum, seq_gaps, garbage_bytes
 
 
 class WristClient(SerialLineClient[WristReading]):
@@ -43,22 +37,8 @@ class WristClient(SerialLineClient[WristReading]):
     frame_noun = "output"
     refuser = "the wrist DAQ"
     capture_name = "wrist"
+    parser_factory = OutputParser
     refused_error = DaqError
-
-    def __init__(
-        self,
-        url: str,
-        *,
-        baudrate: int = 115200,
-        frame_timeout_s: float = 0.5,
-        reply_timeout_s: float = 1.0,
-        open_timeout_s: float = 2.0,
-        queue_frames: int = 32,
-        capture: SessionRecorder | None = None,
-    ) -> None:
-        super().__init__(url, OutputParser(), baudrate=baudrate, frame_timeout_s=frame_timeout_s,
-                         reply_timeout_s=reply_timeout_s, open_timeout_s=open_timeout_s,
-                         queue_frames=queue_frames, capture=capture)
 
     @property
     def port_label(self) -> str:
@@ -68,11 +48,6 @@ class WristClient(SerialLineClient[WristReading]):
         if isinstance(item, WristOutput):
             return WristReading(item.seq, item.v1_v, item.v2_v, t_host_s)
         return None
-
-    @property
-    def stats(self) -> WristStats:
-        c = self._parser.counters
-        return WristStats(c.frames, c.bad_checksum, c.seq_gaps, c.garbage_bytes)
 
     async def set_rate(self, hz: int) -> None:
         await self._command(encode_rate(check_int_rate(hz)), f"RATE {hz}")
