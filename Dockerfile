@@ -8,6 +8,13 @@
 #
 # With --device the container's user needs the serial device's group: add `--group-add dialout` (or the
 # group id that owns the device on the host, `stat -c %g /dev/ttyUSB0`).
+#
+# A steady control loop (docs/service.md, "Where the time goes"): the service asks for SCHED_FIFO 20 for
+# the control loop by default; let the non-root user take it (and, on a dedicated host, 10 for the
+# service loop). Without the limit the service warns and runs at normal priority.
+#   docker run ... --ulimit rtprio=20 -e TOUCHTRACE_CONTROL_REALTIME_PRIORITY=20 \
+#       -e TOUCHTRACE_SERVICE_REALTIME_PRIORITY=10 touchtrace
+# (as root, `--user root --cap-add SYS_NICE` instead of the ulimit).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

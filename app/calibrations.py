@@ -1,21 +1,23 @@
 """Bend calibrations δ(‖f‖): measured by the procedure of `tracking.calibration` through the drivers, or
-uploaded as a table measured elsewhere. A measurement holds the robot like a run does (one at a time)."""
+uploaded as a table measured elsewhere. A measurement holds the robot like a run does (one at a time),
+and like a run's control loop it runs on the cell loop (`CellHost.on_cell_loop`, app.cellloop)."""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from typing import Any
 
 from app.cellhost import CellHost
+from app.cellloop import CellLoopError, unwrap
 from app.lease import CellLease
 from app.positioning import circle_to
+from app.procedures import end_task, halt_robot
 from app.storage import Storage
 from app.streams import EventChannel
 from drivers.errors import DeviceError
 from tracking.adjustment import BendCalibration, CalibrationError
-from tracking.calibration import CalibrationParams, fixture_part
+from tracking.calibration import CalibrationOutcome, CalibrationParams, fixture_part
 from tracking.runner import run_calibration
 
 log = logging.getLogger("touchtrace.calibrations")
@@ -80,21 +82,10 @@ class CalibrationManager:
     async def _run(self, cal_id: int, params: CalibrationParams) -> None:
         state, reason, table, figures = "failed", "", None, None
         try:
-            joystick, robot = self.cell.require()
-            # The procedure's first move is a straight line to its first probing radius: go round the pin to
-            # it first, so that line does not cross the pin wherever the last run left the stick.
+            self.cell.require()
+            # In simulation the pin is placed here and taken out in _finish, on the simulated cell's own loop.
             self.cell.set_part(await asyncio.to_thread(fixture_part, params))
-            await circle_to(
-                robot, params.fixture_center_mm, params.fixture_radius_mm + params.tip_radius_mm + FIXTURE_CLEAR_MM,
-                params.directions_deg[0], speed_mm_s=params.transit_speed_mm_s, time_scale=self.cell.time_scale,
-                stop=self._stop,
-            )
-            opts = self.cell.core_options()
-            outcome = await run_calibration(
-                joystick, robot, params, stop=self._stop,
-                place_fixture=self.cell.set_part if self.cell.simulated else None,
-                time_scale=opts["time_scale"], io_timeout_s=opts["io_timeout_s"],
-            )
+            outcome = await self.cell.on_cell_loop(lambda: self._procedure(params))
             state, reason, figures = outcome.state, outcome.reason, outcome.figures
             if outcome.calibration is not None:
                 table = outcome.calibration.to_json()
@@ -103,7 +94,7 @@ class CalibrationManager:
             raise
         except DeviceError as exc:
             reason = f"device failure: {exc}"
-        except (CalibrationError, ValueError) as exc:
+        except (CalibrationError, ValueError, CellLoopError) as exc:
             reason = str(exc)
         except Exception as exc:  # a bug must still end the procedure, robot stopped, state stored
             log.exception("calibration %d crashed", cal_id)
@@ -111,15 +102,25 @@ class CalibrationManager:
         finally:
             await asyncio.shield(self._finish(cal_id, state, reason, table, figures))
 
+    async def _procedure(self, params: CalibrationParams) -> CalibrationOutcome:
+        """On the cell loop: round the pin to the first probing direction, then the procedure."""
+        joystick, robot = (unwrap(d) for d in self.cell.require())
+        # The procedure's first move is a straight line to its first probing radius: go round the pin to
+        # it first, so that line does not cross the pin wherever the last run left the stick.
+        await circle_to(
+            robot, params.fixture_center_mm, params.fixture_radius_mm + params.tip_radius_mm + FIXTURE_CLEAR_MM,
+            params.directions_deg[0], speed_mm_s=params.transit_speed_mm_s, time_scale=self.cell.time_scale,
+            stop=self._stop,
+        )
+        opts = self.cell.core_options()
+        return await run_calibration(joystick, robot, params, stop=self._stop, time_scale=opts["time_scale"],
+                                     io_timeout_s=opts["io_timeout_s"])
+
     async def _finish(
         self, cal_id: int, state: str, reason: str, table: dict[str, Any] | None, figures: dict[str, Any] | None
     ) -> None:
         try:
-            robot = self.cell.robot
-            if robot is not None and robot.connected:
-                with contextlib.suppress(DeviceError, OSError, TimeoutError):
-                    async with asyncio.timeout(2.0):
-                        await robot.stop()
+            await halt_robot(self.cell.robot)
             self.cell.set_part(None)  # the fixture leaves the simulated world
             await self.storage.finish_calibration(cal_id, state=state, reason=reason, table=table, figures=figures)
         finally:
@@ -128,9 +129,4 @@ class CalibrationManager:
             self.events.publish("calibration", {"id": cal_id, "state": state, "reason": reason})
 
     async def close(self) -> None:
-        if self._task is not None and not self._task.done():
-            self._stop.set()
-            done, _ = await asyncio.wait({self._task}, timeout=3.0)
-            if not done:
-                self._task.cancel()
-            await asyncio.gather(self._task, return_exceptions=True)
+        await end_task(self._task, self._stop)

@@ -12,8 +12,10 @@ import asyncio
 import contextlib
 import logging
 from dataclasses import asdict
-from typing import Any
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
 
+from app.cellloop import CellLoop
 from app.lease import CellLease
 from app.settings import Settings
 from drivers.adept import AdeptClient
@@ -26,6 +28,7 @@ from drivers.wrist import WristClient
 from fitting.parts import Part
 
 log = logging.getLogger("touchtrace.cell")
+T = TypeVar("T")
 
 
 class CellUnavailable(RuntimeError):
@@ -45,6 +48,8 @@ class CellHost:
         self.robot_hello = ""
         self.errors: dict[str, str] = {"joystick": "", "robot": "", "wrist": ""}
         self._supervisor: asyncio.Task[None] | None = None
+        # The drivers live on their own thread and loop (app.cellloop), so the service loop cannot delay them.
+        self.loop = CellLoop(realtime_priority=settings.control_realtime_priority)
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -57,6 +62,7 @@ class CellHost:
 
     async def _start(self) -> None:
         s = self.settings
+        await self.loop.start()
         if self.simulated:
             self.cell = SimCell(
                 self.sim_config(), None, time_scale=s.time_scale, adept_host="127.0.0.1", adept_port=s.sim_adept_port
@@ -73,13 +79,15 @@ class CellHost:
             serial_url, host, port = s.serial_url, s.adept_host, s.adept_port
             wrist_url = s.wrist_serial_url
         if wrist_url is not None:
-            self.wrist = WristClient(wrist_url, baudrate=s.serial_baudrate, frame_timeout_s=s.device_timeout_s,
-                                     reply_timeout_s=s.device_timeout_s)
-        self.joystick = JoystickClient(
+            self.wrist = self.loop.bind(WristClient(wrist_url, baudrate=s.serial_baudrate,
+                                                    frame_timeout_s=s.device_timeout_s,
+                                                    reply_timeout_s=s.device_timeout_s))
+        self.joystick = self.loop.bind(JoystickClient(
             serial_url, baudrate=s.serial_baudrate, frame_timeout_s=s.device_timeout_s,
             reply_timeout_s=s.device_timeout_s,
-        )
-        self.robot = AdeptClient(host, port, timeout_s=s.device_timeout_s, connect_timeout_s=2 * s.device_timeout_s)
+        ))
+        self.robot = self.loop.bind(
+            AdeptClient(host, port, timeout_s=s.device_timeout_s, connect_timeout_s=2 * s.device_timeout_s))
         failures: list[DeviceError] = []
         for connect in (self._connect_joystick, self._connect_robot, self._connect_wrist):
             try:
@@ -118,6 +126,11 @@ class CellHost:
         if self.cell is not None:
             await self.cell.stop()
             self.cell = None
+        await self.loop.close()
+
+    async def on_cell_loop(self, factory: Callable[[], Awaitable[T]]) -> T:
+        """Run a device coroutine (a procedure on these drivers) on the cell loop and await it from here."""
+        return await self.loop.run(factory)
 
     async def _connect_joystick(self) -> None:
         assert self.joystick is not None
@@ -228,6 +241,7 @@ class CellHost:
             "hardware": self.settings.hardware,
             "simulated": self.simulated,
             "time_scale": self.time_scale,
+            "control_loop": self.loop.status(),
             "joystick": {
                 "connected": bool(js and js.connected),
                 "url": js.url if js else None,

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from app.cellhost import CellHost
+from app.cellloop import CellLoopError, ServiceBehind, ServiceChannel, unwrap
 from app.lease import CellLease
 from app.positioning import jaw_to_start
 from app.procedures import end_task, halt_robot
@@ -31,7 +32,7 @@ from app.streams import EventChannel, ProcedureChannel, json_safe
 from app.wrist_calibrations import WristCalibrationManager
 from drivers.errors import DeviceError
 from fitting.known_parts import TRACED_MODEL_SIGMA_MM, part_from_contour
-from fitting.localization import transformed_part, true_pose
+from fitting.localization import LocalizationEstimate, transformed_part, true_pose
 from fitting.parts import Part, PartError, part_from_json
 from fitting.workspace import COBRA_600
 from tracking.jaw_runner import run_jaw_procedure
@@ -46,7 +47,7 @@ from tracking.localize import (
     score_estimate,
     start_facing,
 )
-from tracking.rolling import ContactMeasured, JawSlid, RollStep
+from tracking.rolling import ContactMeasured, JawSlid, RollResult, RollStep
 from tracking.types import RunState
 from tracking.wrist_calibration import JAW_HALF_LENGTH_MM
 
@@ -270,25 +271,25 @@ class LocalizationManager:
     async def _run(self, live: LiveLocalization) -> None:
         proc = live.procedure
         ticker = asyncio.create_task(self._tick(live), name=f"touchtrace-localization-{live.id}-ticker")
+        channel = ServiceChannel(asyncio.get_running_loop())
         try:
-            wrist, robot = self.cell.require_jaw()
-            centre = tuple(float(v) for v in live.request.known.part.curve.polyline().mean(axis=0))
-            s = live.request.start
-            await jaw_to_start(robot, centre, (s.x_mm, s.y_mm), s.yaw_deg, speed_mm_s=TRANSIT_SPEED_MM_S,  # type: ignore[arg-type]
-                               time_scale=self.cell.time_scale, stop=live.stop)
-            await run_jaw_procedure(proc, wrist, robot, on_event=lambda ev: self._on_event(live, ev),
-                                    progress=lambda f: self._on_progress(live, f), stop=live.stop)
+            self.cell.require_jaw()
+            await self.cell.on_cell_loop(lambda: self._drive(live, channel))
         except asyncio.CancelledError:
             live.shutdown = True
             raise
         except DeviceError as exc:
             proc.abort(f"device failure: {type(exc).__name__}: {exc}")
             proc.state = RunState.FAILED
+        except (ServiceBehind, CellLoopError) as exc:
+            proc.abort(str(exc))
+            proc.state = RunState.FAILED
         except Exception as exc:  # a bug must still end the procedure, robot stopped, rolls kept
             log.exception("localization %d crashed", live.id)
             proc.abort(f"internal error: {type(exc).__name__}: {exc}")
             proc.state = RunState.FAILED
         finally:
+            channel.drain()  # every event the procedure put, before its end is stored
             if live.shutdown:
                 proc.abort(SHUTDOWN_REASON)
                 proc.state, proc.reason = RunState.INTERRUPTED, SHUTDOWN_REASON
@@ -296,8 +297,25 @@ class LocalizationManager:
             await asyncio.gather(ticker, return_exceptions=True)
             await asyncio.shield(self._finish(live))
 
-    def _on_event(self, live: LiveLocalization, ev: Any) -> None:
-        """The runner's callback: plain and quick. Every event goes to the stream as it happens."""
+    async def _drive(self, live: LiveLocalization, channel: ServiceChannel) -> None:
+        """On the cell loop: round the part to the start pose, then the procedure. Its events go into
+        `channel`, each with the procedure's rolls and belief as they were at that event."""
+        proc = live.procedure
+        wrist, robot = (unwrap(d) for d in self.cell.require_jaw())
+        centre = tuple(float(v) for v in live.request.known.part.curve.polyline().mean(axis=0))
+        s = live.request.start
+        await jaw_to_start(robot, centre, (s.x_mm, s.y_mm), s.yaw_deg, speed_mm_s=TRANSIT_SPEED_MM_S,  # type: ignore[arg-type]
+                           time_scale=self.cell.time_scale, stop=live.stop)
+
+        def on_event(ev: Any) -> None:
+            channel.put(self._on_event, live, ev, tuple(proc.rolls), proc.belief)
+
+        await run_jaw_procedure(proc, wrist, robot, on_event=on_event, stop=live.stop,
+                                progress=lambda f: channel.put(self._on_progress, live, f))
+
+    def _on_event(self, live: LiveLocalization, ev: Any, rolls: tuple[RollResult, ...] = (),
+                  belief: LocalizationEstimate | None = None) -> None:
+        """A procedure event, on the service loop: plain and quick. It goes to the stream at once."""
         ch = live.channel
         if isinstance(ev, RollStep):
             live.roll_steps += 1
@@ -305,15 +323,14 @@ class LocalizationManager:
                                      "theta_rad": round(ev.theta_rad, 6), "d_mm": round(ev.d_mm, 3),
                                      "length_mm": round(ev.length_mm, 3)})
         elif isinstance(ev, ContactMeasured):
-            self._new_rolls(live)
+            self._new_rolls(live, rolls)
             ch.publish("contact", {"t_s": round(ev.t_s, 4), "d_mm": round(ev.d_mm, 3),
                                    "sigma_mm": round(ev.sigma_mm, 4), "yaw_deg": round(ev.yaw_deg, 4),
                                    "world_mm": [round(v, 3) for v in ev.world_mm]})
         elif isinstance(ev, JawSlid):
             ch.publish("slide", {"t_s": round(ev.t_s, 4), "slide_mm": round(ev.slide_mm, 3), "at_edge": ev.at_edge})
         elif isinstance(ev, BeliefUpdate):
-            self._new_rolls(live)
-            belief = live.procedure.belief
+            self._new_rolls(live, rolls)
             live.estimate = json_safe(belief.to_json()) if belief is not None else None
             live.dirty = True
             ch.publish("belief", {"t_s": round(ev.t_s, 4), "rolls": ev.rolls, "confidence": round(ev.confidence, 6),
@@ -321,10 +338,10 @@ class LocalizationManager:
                                   "next_roll": list(ev.next_roll) if ev.next_roll else None,
                                   "estimate": live.estimate})
 
-    def _new_rolls(self, live: LiveLocalization) -> None:
+    def _new_rolls(self, live: LiveLocalization, rolls: tuple[RollResult, ...]) -> None:
         proc = live.procedure
         slope = proc.calibration.s1_slope_v_per_mm
-        for roll in proc.rolls[len(live.rolls):]:
+        for roll in rolls[len(live.rolls):]:
             obs = json_safe(roll.observation(proc.errors, slope).to_json())
             item = {"index": roll.index, "steps": roll.steps, "direction": obs["direction"],
                     "theta_rad": obs["theta_rad"], "length_mm": obs["length_mm"], "sigma_mm": obs["sigma_mm"],
@@ -355,7 +372,7 @@ class LocalizationManager:
         proc = live.procedure
         try:
             await halt_robot(self.cell.robot)
-            self._new_rolls(live)
+            self._new_rolls(live, tuple(proc.rolls))
             result: LocalizationResult | None = proc.result if proc.state is RunState.COMPLETED else None
             if result is not None:
                 live.estimate = json_safe(result.estimate.to_json())

@@ -25,6 +25,7 @@ from app.fits import FitManager
 from app.lease import CellLease
 from app.localizations import LocalizationManager
 from app.loopmonitor import LoopMonitor
+from app.realtime import raise_service_thread
 from app.runs import RunManager
 from app.settings import Settings, load_settings
 from app.shapes import ShapeRegistry
@@ -95,6 +96,7 @@ async def run_services(settings: Settings) -> AsyncIterator[Services]:
     sys.setswitchinterval(min(previous_switch, SWITCH_INTERVAL_S))
     async with contextlib.AsyncExitStack() as stack:
         stack.callback(sys.setswitchinterval, previous_switch)
+        stack.callback(raise_service_thread(settings.service_realtime_priority, log))  # before any thread starts
         storage = await Storage.open(settings.db_path, synchronous=settings.db_synchronous)
         stack.push_async_callback(storage.close)
         if storage.recovered_runs:

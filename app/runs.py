@@ -1,10 +1,12 @@
 """The run manager: one tracking run per robot at a time, run as a task through the real drivers.
 
-`tracking.runner.run_tracking` owns the control loop; this module feeds its events (plain, sync
-callbacks) to the live stream and to the database batcher, and records every sample the control loop
-takes through a thin recording wrapper around the Adept client (app.recording). When the run ends, whatever the reason, its
-points are flushed, its final figures computed (errors against the true part in simulation) and its
-state stored; the robot is stopped in every case.
+`tracking.runner.run_tracking` owns the control loop. It runs on the cell loop (app.cellloop: the
+drivers' own thread and event loop), so nothing the service loop does (HTTP, WebSockets, the database
+batcher) can delay an iteration. Its events (plain, sync callbacks) and every sample it takes (through
+a thin recording wrapper around the Adept client, app.recording) cross to the service loop through a
+`ServiceChannel`, in order, and there feed the live stream and the database batcher. When the run
+ends, whatever the reason, the channel is drained, its points flushed, its final figures computed
+(errors against the true part in simulation) and its state stored; the robot is stopped in every case.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from app.cellhost import CellHost, CellUnavailable
+from app.cellloop import CellLoopError, ServiceBehind, ServiceChannel, unwrap
 from app.lease import CellLease
 from app.positioning import NoClearPoint, back_away, centroid, outward_point
 from app.recording import ControlTiming, RecordingRobot
@@ -36,7 +39,14 @@ from tracking.metrics import contour_errors
 from tracking.params import TrackingParams
 from tracking.result import TrackingResult
 from tracking.runner import run_tracking
-from tracking.types import ContactPoint, Event, Finished, ModeChange, RunState, TangentUpdate
+from tracking.types import (
+    ContactPoint,
+    Event,
+    Finished,
+    ModeChange,
+    RunState,
+    TangentUpdate,
+)
 
 log = logging.getLogger("touchtrace.runs")
 
@@ -178,40 +188,52 @@ class RunManager:
     # -- the run task -------------------------------------------------------------------------------
     async def _run(self, live: LiveRun) -> None:
         state, reason, result = RunState.FAILED.value, "", None
+        channel = ServiceChannel(asyncio.get_running_loop())
         try:
-            joystick, robot = self.cell.require()
-            recorder = RecordingRobot(robot, joystick, lambda r, loc, t: self._on_sample(live, r, loc, t))
-            await back_away(
-                robot, live.part, speed_mm_s=live.params.transit_speed_mm_s, time_scale=self.cell.time_scale,
-                stop=live.stop,
-            )
-            live.t0_loop = asyncio.get_running_loop().time()
-            result = await run_tracking(
-                joystick, recorder, live.params,  # type: ignore[arg-type]  (a duck-typed recording wrapper)
-                calibration=live.calibration, on_event=lambda ev: self._on_event(live, ev), stop=live.stop,
-                **self.cell.core_options(),
-            )
+            self.cell.require()
+            result = await self.cell.on_cell_loop(lambda: self._drive(live, channel))
             state, reason = result.state.value, result.reason
         except asyncio.CancelledError:
             state, reason = RunState.INTERRUPTED.value, SHUTDOWN_REASON
             raise
         except DeviceError as exc:
             state, reason = RunState.FAILED.value, f"device failure: {exc}"
-        except NoClearPoint as exc:
+        except (NoClearPoint, ServiceBehind, CellLoopError) as exc:
             state, reason = RunState.FAILED.value, str(exc)
         except Exception as exc:  # a bug must still end the run cleanly, robot stopped and data kept
             log.exception("run %d crashed", live.id)
             state, reason = RunState.FAILED.value, f"internal error: {type(exc).__name__}: {exc}"
         finally:
+            channel.drain()  # every event the control loop put, before the run's end is stored
             if live.shutdown:
                 state, reason = RunState.INTERRUPTED.value, SHUTDOWN_REASON
             await asyncio.shield(self._finish(live, state, reason, result))
 
-    def _on_sample(self, live: LiveRun, r: JoystickReading, loc: Location, taken: float) -> None:
-        """One control-loop sample: its timing, and a row for the DB (t_s as the core sees it)."""
-        live.timing.tick(taken)
-        loop_now = asyncio.get_running_loop().time()
-        live.last_sample_mono = time.monotonic() - (loop_now - r.t_host_s)  # the frame's arrival
+    async def _drive(self, live: LiveRun, channel: ServiceChannel) -> TrackingResult:
+        """On the cell loop: back out from the part, then the control loop. Events go into `channel`."""
+        joystick, robot = (unwrap(d) for d in self.cell.require())
+        cell_loop = asyncio.get_running_loop()
+
+        def on_sample(r: JoystickReading, loc: Location, taken: float) -> None:
+            live.timing.tick(taken, r.seq)
+            arrived_mono = time.monotonic() - (cell_loop.time() - r.t_host_s)  # the frame's arrival
+            channel.put(self._on_sample, live, r, loc, arrived_mono)
+
+        recorder = RecordingRobot(robot, joystick, on_sample, live.timing)
+        await back_away(
+            robot, live.part, speed_mm_s=live.params.transit_speed_mm_s, time_scale=self.cell.time_scale,
+            stop=live.stop,
+        )
+        live.t0_loop = cell_loop.time()
+        return await run_tracking(
+            joystick, recorder, live.params,  # type: ignore[arg-type]  (a duck-typed recording wrapper)
+            calibration=live.calibration, on_event=lambda ev: channel.put(self._on_event, live, ev), stop=live.stop,
+            **self.cell.core_options(),
+        )
+
+    def _on_sample(self, live: LiveRun, r: JoystickReading, loc: Location, arrived_mono: float) -> None:
+        """On the service loop, one control-loop sample: a row for the DB (t_s as the core sees it)."""
+        live.last_sample_mono = arrived_mono
         if live.t_first_host is None:
             live.t_first_host = r.t_host_s
         t_s = (r.t_host_s - live.t_first_host) * self.cell.time_scale
@@ -219,7 +241,7 @@ class RunManager:
         live.samples += 1
 
     def _on_event(self, live: LiveRun, ev: Event) -> None:
-        """The runner's callback: plain and quick. Stream first, then queue for the DB."""
+        """The runner's event, on the service loop: plain and quick. Stream first, then queue for the DB."""
         if isinstance(ev, ContactPoint):
             mode = ev.mode.value
             seq = self.batcher.add(

@@ -38,6 +38,11 @@ class Settings(BaseSettings):
     adept_port: int = Field(7000, ge=1, le=65535)
     device_timeout_s: float = Field(1.0, gt=0, le=30)
     reconnect_interval_s: float = Field(2.0, gt=0, le=300)
+    # SCHED_FIFO priority of the control loop's thread (1..99); None: normal. Refused -> a warning, normal.
+    # On by default: the loop mostly waits for the devices, and a lab's host should keep it on time.
+    control_realtime_priority: int | None = Field(20, ge=1, le=99)
+    # SCHED_FIFO priority of the service loop's thread, below the control loop's (docs/service.md: the GIL)
+    service_realtime_priority: int | None = Field(None, ge=1, le=99)
 
     # the simulated cell
     time_scale: float = Field(1.0, gt=0, le=100)

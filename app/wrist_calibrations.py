@@ -14,6 +14,7 @@ import logging
 from typing import Any
 
 from app.cellhost import CellHost
+from app.cellloop import CellLoopError, ServiceBehind, ServiceChannel, unwrap
 from app.lease import CellLease
 from app.procedures import end_task, halt_robot
 from app.records import ProcedureRecords
@@ -182,14 +183,14 @@ class WristCalibrationManager:
     # -- the procedure task ---------------------------------------------------------------------------
     async def _run(self, cal_id: int, setup: CalibrationSetup, params: CalibrationParams) -> None:
         state, reason, calibration = RunState.FAILED.value, "", None
+        channel = ServiceChannel(asyncio.get_running_loop())
         try:
-            wrist, robot = self.cell.require_jaw()
+            self.cell.require_jaw()
             if self.cell.simulated:
                 fixture, _ = calibration_fixture()
                 self.cell.set_part(fixture)
             procedure = CalibrationProcedure(setup, params)
-            await run_jaw_procedure(procedure, wrist, robot, on_event=lambda ev: self._on_event(cal_id, ev),
-                                    progress=lambda f: self._on_progress(cal_id, f), stop=self._stop)
+            await self.cell.on_cell_loop(lambda: self._drive(procedure, cal_id, channel))
             state, reason = procedure.state.value, procedure.reason
             if procedure.state is RunState.COMPLETED:
                 calibration = procedure.result
@@ -198,11 +199,20 @@ class WristCalibrationManager:
             raise
         except DeviceError as exc:
             reason = f"device failure: {exc}"
+        except (ServiceBehind, CellLoopError) as exc:
+            reason = str(exc)
         except Exception as exc:  # a bug must still end the procedure, robot stopped, state stored
             log.exception("wrist calibration %d crashed", cal_id)
             reason = f"internal error: {type(exc).__name__}: {exc}"
         finally:
+            channel.drain()
             await asyncio.shield(self._finish(cal_id, state, reason, calibration))
+
+    async def _drive(self, procedure: CalibrationProcedure, cal_id: int, channel: ServiceChannel) -> None:
+        """On the cell loop: the procedure through the drivers; its events go into `channel`."""
+        wrist, robot = (unwrap(d) for d in self.cell.require_jaw())
+        await run_jaw_procedure(procedure, wrist, robot, on_event=lambda ev: channel.put(self._on_event, cal_id, ev),
+                                progress=lambda f: channel.put(self._on_progress, cal_id, f), stop=self._stop)
 
     def _on_event(self, cal_id: int, event: Any) -> None:
         if isinstance(event, CalibrationPoint):

@@ -10,7 +10,17 @@ Two measurements against a real `touchtrace serve` process on the simulated cell
 2. jitter: the control loop's period jitter (p99 of |period - median period| over the run, measured in
    the service by the run manager) while the dashboard is open (headless Chromium when available, else
    a stream client and an events client) and 20,000-point fits run back to back; beside it a baseline
-   run with nothing else going on. Target: < 2 ms.
+   run with nothing else going on. Target: < 2 ms. Each run's figures also say where an iteration's
+   time went: the WHERE and command round trips to the controller, and the frames the loop skipped.
+
+Scheduling (each needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO; the report says what each got):
+`--control-priority N` (default 20) runs the service's control loop, its cell-loop thread, at
+SCHED_FIFO N (TOUCHTRACE_CONTROL_REALTIME_PRIORITY); `--service-priority N` (default 10) the service
+loop's thread below it (TOUCHTRACE_SERVICE_REALTIME_PRIORITY: a pre-empted thread holding the GIL would
+hold up the control thread); `--sim-priority N` (default 30) the simulated cell's process (`chrt -f
+N`), which stands in for the lab's sensor and controller: their clocks and replies do not wait for
+the host's other work, as the dashboard's browser at idle priority stands in for another computer.
+`--no-realtime` runs all three at normal priority, a priority of 0 that one.
 
 Results go to bench/results/service.{md,json} with the machine they ran on.
 """
@@ -103,14 +113,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_sim(shape: str, rate_hz: int, time_scale: float, log: Path) -> tuple[subprocess.Popen[bytes], dict[str, str]]:
-    """`touchtrace sim` as its own process, as a lab's devices would be: returns it and the service's
-    hardware=real settings that reach it."""
+def start_sim(
+    shape: str, rate_hz: int, time_scale: float, log: Path, priority: int | None = None
+) -> tuple[subprocess.Popen[bytes], dict[str, str]]:
+    """`touchtrace sim` as its own process, as a lab's devices would be (at SCHED_FIFO `priority` if
+    given): returns it and the service's hardware=real settings that reach it."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    prefix = ["chrt", "-f", str(priority)] if priority is not None else []
     with log.open("ab") as err:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "sim", "--shape", shape, "--rate-hz", str(rate_hz), "--time-scale",
-             str(time_scale), "--adept-port", "0"],
+            [*prefix, sys.executable, "-m", "app.cli", "sim", "--shape", shape, "--rate-hz", str(rate_hz),
+             "--time-scale", str(time_scale), "--adept-port", "0"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err,
         )
     assert proc.stdout is not None
@@ -127,10 +140,17 @@ def start_sim(shape: str, rate_hz: int, time_scale: float, log: Path) -> tuple[s
 
 
 def start_service(
-    db: Path, port: int, rate_hz: int, time_scale: float, log: Path, cell_env: dict[str, str] | None = None
+    db: Path, port: int, rate_hz: int, time_scale: float, log: Path, cell_env: dict[str, str] | None = None,
+    control_priority: int | None = None, service_priority: int | None = None,
 ) -> subprocess.Popen[bytes]:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "TOUCHTRACE_SENSOR_RATE_HZ": str(rate_hz), **(cell_env or {})}
     env.pop("TOUCHTRACE_CONFIG", None)
+    env.pop("TOUCHTRACE_CONTROL_REALTIME_PRIORITY", None)
+    env.pop("TOUCHTRACE_SERVICE_REALTIME_PRIORITY", None)
+    if control_priority is not None:
+        env["TOUCHTRACE_CONTROL_REALTIME_PRIORITY"] = str(control_priority)
+    if service_priority is not None:
+        env["TOUCHTRACE_SERVICE_REALTIME_PRIORITY"] = str(service_priority)
     if cell_env:
         env.pop("TOUCHTRACE_SENSOR_RATE_HZ")  # the sim process streams at its own rate already
     with log.open("ab") as out:  # the child keeps its own copy of the descriptor
@@ -368,6 +388,30 @@ def _f(v: Any, unit: str = " ms", digits: int = 3) -> str:
     return "–" if v is None else f"{v:.{digits}f}{unit}"
 
 
+def _scheduling(status: dict[str, Any] | None) -> str:
+    if not status:
+        return "not reported"
+    if status.get("policy") == "SCHED_FIFO":
+        return f"SCHED_FIFO priority {status['priority']}"
+    asked = status.get("requested_priority")
+    return "normal priority" + (f" (asked for SCHED_FIFO {asked}: {status.get('error')})" if asked else "")
+
+
+def _describe_scheduling(control: dict[str, Any] | None, service: int | None, sim: int | None, cell: str) -> str:
+    return (f"control loop {_scheduling(control)}; service loop {_asked(service)}; simulated cell "
+            f"{_sim_scheduling(sim, cell)}")
+
+
+def _asked(priority: int | None) -> str:
+    return f"SCHED_FIFO priority {priority} asked for" if priority is not None else "normal priority"
+
+
+def _sim_scheduling(priority: int | None, cell: str) -> str:
+    if cell != "process":
+        return "the service's own"
+    return f"SCHED_FIFO priority {priority} (chrt -f)" if priority is not None else "normal priority"
+
+
 def write_results(report: dict[str, Any]) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "service.json").write_text(json.dumps(report, indent=1))
@@ -379,6 +423,8 @@ def write_results(report: dict[str, Any]) -> None:
         f"numpy {m['numpy']} (a machine shared with other work: the load average is given per measurement).",
         f"Simulated cell ({CELLS[report.get('cell', 'inprocess')]}), sensor at {report['sensor_rate_hz']} Hz, "
         f"time scale {report['time_scale']}; each run: {json.dumps(report['run'])}.",
+        "Scheduling, per measurement: the control loop (the service's cell-loop thread), the service loop's "
+        "thread, the simulated cell's process (bench/service.py's docstring says why).",
         "The dashboard's Chromium (and Playwright's driver) run at idle priority: they stand in for another "
         "computer. The 20 clients run at normal priority (their own waits count in the latency).",
     ]
@@ -389,7 +435,8 @@ def write_results(report: dict[str, Any]) -> None:
             "",
             "## 20 WebSocket clients on one run",
             "",
-            f"Load average (1, 5, 15 min) just after: {f['machine']['load_avg']}.",
+            f"Load average (1, 5, 15 min) just after: {f['machine']['load_avg']}. "
+            f"Scheduling: {f.get('scheduling', 'not recorded')}.",
             "",
             "| figure | value | target |",
             "|---|---|---|",
@@ -417,8 +464,12 @@ def write_results(report: dict[str, Any]) -> None:
             "measured by the run manager in the service; the event-loop lag is the service's own "
             "(/api/health: how late a 10 ms timer fires), the worst 10 s window of the run.",
             "",
-            "| scenario | run | period median | jitter p99 | jitter max | loop lag p99 | load avg | target |",
-            "|---|---|---|---|---|---|---|---|",
+            "Frames skipped: sensor frames no iteration used (the loop was still busy when the next came); "
+            "WHERE / command: the round trips to the controller inside each iteration, p50 / p99.",
+            "",
+            "| scenario | run | period median | jitter p99 | jitter max | frames skipped | WHERE p50 / p99 "
+            "| command p50 / p99 | service loop lag p99 | load avg | target |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for key, label in rows:
             r = report[key]
@@ -427,9 +478,14 @@ def write_results(report: dict[str, Any]) -> None:
             lines.append(
                 f"| {label}{extra} | {r['state']}, {r['points']} points | "
                 f"{_f(c.get('control_period_ms_median'))} | {_f(c.get('control_jitter_ms_p99'))} | "
-                f"{_f(c.get('control_jitter_ms_max'))} | {_f(r['loop']['loop_lag_ms_p99_worst_window'], digits=2)} | "
+                f"{_f(c.get('control_jitter_ms_max'))} | {c.get('control_frames_skipped', '–')} | "
+                f"{_f(c.get('control_where_ms_p50'), '', 2)} / {_f(c.get('control_where_ms_p99'), digits=2)} | "
+                f"{_f(c.get('control_command_ms_p50'), '', 2)} / {_f(c.get('control_command_ms_p99'), digits=2)} | "
+                f"{_f(r['loop']['loop_lag_ms_p99_worst_window'], digits=2)} | "
                 f"{r.get('machine', m)['load_avg'][0]} | jitter < 2 ms |"
             )
+        kinds = {report[key].get("scheduling", "not recorded") for key, _ in rows}
+        lines += ["", "Scheduling: " + "; or ".join(sorted(kinds)) + "."]
         fit_times = [x["fit_time_s"] for key, _ in rows for x in report[key].get("fits", [])
                      if x.get("fit_time_s") is not None]
         if fit_times:
@@ -452,16 +508,23 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
         log = Path(tmp) / "serve.log"
         sim, cell_env = (None, None)
         if args.cell == "process":
-            sim, cell_env = start_sim(args.shape, args.rate_hz, args.time_scale, Path(tmp) / "sim.log")
-        proc = start_service(db, port, args.rate_hz, args.time_scale, log, cell_env)
+            sim, cell_env = start_sim(args.shape, args.rate_hz, args.time_scale, Path(tmp) / "sim.log",
+                                      args.sim_priority)
+        proc = start_service(db, port, args.rate_hz, args.time_scale, log, cell_env, args.control_priority,
+                             args.service_priority)
         run_body = {"shape": args.shape, "speed_mm_s": args.speed, "max_length_mm": args.length_mm}
         out: dict[str, Any] = {}
         try:
             await wait_healthy(base, proc)
+            async with httpx.AsyncClient(base_url=base, timeout=5) as client:
+                out["control_loop"] = (await client.get("/api/health")).json()["devices"].get("control_loop")
+            scheduling = _describe_scheduling(out["control_loop"], args.service_priority, args.sim_priority, args.cell)
+            print("scheduling:", scheduling, flush=True)
             if args.only in (None, "fanout"):
                 print("fan-out:", flush=True)
                 out["fanout"] = await fanout(base, host, args.clients, args.client_procs, run_body, args.nice_clients)
                 out["fanout"]["machine"] = machine()  # (its load average: at the end of the measurement)
+                out["fanout"]["scheduling"] = scheduling
                 print(json.dumps(out["fanout"], indent=1), flush=True)
             if args.only in (None, "jitter"):
                 for key, (label, with_dashboard, with_fits) in SCENARIOS.items():
@@ -469,6 +532,7 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
                     out[key] = await jitter(base, host, big_run, run_body, with_dashboard=with_dashboard,
                                             with_fits=with_fits)
                     out[key]["machine"] = machine()
+                    out[key]["scheduling"] = scheduling
                     print(json.dumps({k: v for k, v in out[key].items() if k != "fits"}, indent=1), flush=True)
         finally:
             for p in (proc, sim):
@@ -483,7 +547,8 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
                 print(log.read_text(), file=sys.stderr)
     return {
         "machine": machine(), "sensor_rate_hz": args.rate_hz, "time_scale": args.time_scale, "run": run_body,
-        "cell": args.cell,
+        "cell": args.cell, "sim_priority": args.sim_priority if args.cell == "process" else None,
+        "control_priority": args.control_priority, "service_priority": args.service_priority,
         "big_run_points": big_info["points"], "big_run": big_info, **out,
     }
 
@@ -504,7 +569,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cell", choices=("process", "inprocess"), default="process",
                    help="process: the simulated cell as its own process (`touchtrace sim`), reached with "
                         "hardware=real as a lab's devices are; inprocess: inside the service (its default)")
+    p.add_argument("--control-priority", type=int, default=20, metavar="N",
+                   help="SCHED_FIFO priority of the service's control loop (TOUCHTRACE_CONTROL_REALTIME_PRIORITY)")
+    p.add_argument("--service-priority", type=int, default=10, metavar="N",
+                   help="SCHED_FIFO priority of the service loop's thread (TOUCHTRACE_SERVICE_REALTIME_PRIORITY)")
+    p.add_argument("--sim-priority", type=int, default=30, metavar="N",
+                   help="run the simulated cell's process at SCHED_FIFO N (chrt -f), as hardware with its own clock")
+    p.add_argument("--no-realtime", action="store_true", help="control loop, service and simulator at normal priority")
     args = p.parse_args(argv)
+    if args.no_realtime:
+        args.control_priority = args.service_priority = args.sim_priority = None
+    for name in ("control_priority", "service_priority", "sim_priority"):  # 0: normal priority for that one
+        if getattr(args, name) == 0:
+            setattr(args, name, None)
     report = asyncio.run(main_async(args))
     old = RESULTS / "service.json"
     if args.only and old.exists():  # one measurement again: keep the other one's last figures

@@ -1,4 +1,4 @@
-"""World time for the real-time cell: world_s = (loop.time() - t0) * time_scale.
+"""World time for the real-time cell: world_s = (time.monotonic() - t0) * time_scale.
 
 The world never reads a clock; the cell's servers do, through this, and advance the world to now
 before every look at it, so the robot's latency and watchdog run in world time.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 MAX_TIME_SCALE = 100.0
 
@@ -27,7 +28,9 @@ class SimClock:
     def start(self, world_t0_s: float = 0.0) -> None:
         """Start counting from world time `world_t0_s` now (call inside the running loop)."""
         self._loop = asyncio.get_running_loop()
-        self._t0 = self._loop.time() - world_t0_s / self.time_scale
+        # time.monotonic(), the clock of asyncio's loop.time(), read afresh: uvloop's loop.time() is
+        # the start of the loop's iteration in whole ms, too coarse for a 1 kHz sensor's frame times.
+        self._t0 = time.monotonic() - world_t0_s / self.time_scale
 
     @property
     def running(self) -> bool:
@@ -37,7 +40,7 @@ class SimClock:
         """World time now (s); 0 before start()."""
         if self._loop is None:
             return 0.0
-        return (self._loop.time() - self._t0) * self.time_scale
+        return (time.monotonic() - self._t0) * self.time_scale
 
     def wall_delay(self, world_t_s: float) -> float:
         """Wall seconds from now until world time `world_t_s` (0 if it has passed)."""

@@ -10,6 +10,10 @@ MAX_WALL_FRAMES_PER_S / time_scale world-Hz instead (seq stays gapless). Frames 
 in the pty; past BACKLOG_LIMIT_BYTES the stale backlog is discarded, as a real sensor's frames are
 lost while no one listens. A reply (or injected bytes) the host may not have read yet is never
 discarded: while one may be in the backlog, new frames are dropped instead.
+
+Frames go out on time, as a sensor's own clock sends them: an event loop's timers are only as fine
+as its poll timeout (whole milliseconds, rounded up), which at 1 kHz would send frames up to 1 ms late
+and in pairs. So a pacing thread sleeps to each frame's instant and wakes the loop then (`_Pacer`).
 """
 
 from __future__ import annotations
@@ -19,8 +23,11 @@ import contextlib
 import fcntl
 import math
 import os
+import queue
 import struct
 import termios
+import threading
+import time
 import tty
 from pathlib import Path
 
@@ -46,6 +53,59 @@ _MAX_CATCH_UP_FRAMES = 100  # after a stall longer than this, skip ahead instead
 # when nothing was written for a moment and that buffer is not full.
 _SETTLE_S = 0.02
 _PTY_SHOWN_MAX_BYTES = 4095
+_PACER_JOIN_TIMEOUT_S = 1.0
+
+
+class _Pacer:
+    """Wakes the loop's coroutine at a wall-clock instant to within the OS's timer slack (~0.1 ms), where
+    asyncio.sleep would wake it up to a millisecond late: a thread does the timed wait."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+        self._requests: queue.SimpleQueue[tuple[float, asyncio.Future[None]] | None] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            self._stop.set()
+            self._requests.put(None)
+            thread.join(_PACER_JOIN_TIMEOUT_S)
+
+    def sleep(self, delay_s: float) -> asyncio.Future[None]:
+        """A future done `delay_s` wall seconds from now (on the loop given to start())."""
+        assert self._loop is not None and self._thread is not None, "the pacer is not started"
+        done = self._loop.create_future()
+        self._requests.put((time.monotonic() + delay_s, done))
+        return done
+
+    def _run(self) -> None:
+        while True:
+            request = self._requests.get()
+            if request is None or self._stop.is_set():
+                return
+            deadline, done = request
+            while (left := deadline - time.monotonic()) > 0:
+                if self._stop.wait(left):
+                    return
+            assert self._loop is not None
+            try:
+                self._loop.call_soon_threadsafe(_set_done, done)
+            except RuntimeError:  # the loop is closed: no one waits any more
+                return
+
+
+def _set_done(done: asyncio.Future[None]) -> None:
+    if not done.done():
+        done.set_result(None)
 
 
 class SerialSensorServer:
@@ -75,6 +135,7 @@ class SerialSensorServer:
         self._writer_registered = False
         self._streaming = asyncio.Event()
         self._streaming.set()
+        self._pacer = _Pacer(f"sim-{type(self).__name__}-pacer")
         self._task: asyncio.Task[None] | None = None
 
     @property
@@ -100,6 +161,7 @@ class SerialSensorServer:
             self._close_fds()
             raise
         loop.add_reader(self._master, self._on_readable)
+        self._pacer.start(loop)
         self._task = loop.create_task(self._stream(), name="sim-joystick-stream")
 
     async def stop(self) -> None:
@@ -108,6 +170,7 @@ class SerialSensorServer:
         if task is not None:
             task.cancel()
             await asyncio.wait([task])
+        self._pacer.stop()
         if self.running:
             loop = asyncio.get_running_loop()
             loop.remove_reader(self._master)
@@ -165,7 +228,7 @@ class SerialSensorServer:
                 next_t = max(next_t, self._clock.now())
             delay = self._clock.wall_delay(next_t)
             if delay > 0:
-                await asyncio.sleep(delay)
+                await self._pacer.sleep(delay)
                 continue
             now = self._clock.now()
             if now - next_t > _MAX_CATCH_UP_FRAMES / self.effective_rate_hz:
