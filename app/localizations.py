@@ -311,7 +311,8 @@ class LocalizationManager:
             channel.put(self._on_event, live, ev, tuple(proc.rolls), proc.belief)
 
         await run_jaw_procedure(proc, wrist, robot, on_event=on_event, stop=live.stop,
-                                progress=lambda f: channel.put(self._on_progress, live, f))
+                                progress=lambda f: channel.put(self._on_progress, live, f),
+                                time_scale=self.cell.time_scale)
 
     def _on_event(self, live: LiveLocalization, ev: Any, rolls: tuple[RollResult, ...] = (),
                   belief: LocalizationEstimate | None = None) -> None:

@@ -212,7 +212,8 @@ class WristCalibrationManager:
         """On the cell loop: the procedure through the drivers; its events go into `channel`."""
         wrist, robot = (unwrap(d) for d in self.cell.require_jaw())
         await run_jaw_procedure(procedure, wrist, robot, on_event=lambda ev: channel.put(self._on_event, cal_id, ev),
-                                progress=lambda f: channel.put(self._on_progress, cal_id, f), stop=self._stop)
+                                progress=lambda f: channel.put(self._on_progress, cal_id, f), stop=self._stop,
+                                time_scale=self.cell.time_scale)
 
     def _on_event(self, cal_id: int, event: Any) -> None:
         if isinstance(event, CalibrationPoint):

@@ -112,7 +112,7 @@ async def localize(client: httpx.AsyncClient, shape: str, method: str, seed: int
 async def matching_latency(client: httpx.AsyncClient, calls: int) -> dict[str, Any]:
     part = get_builtin("cam")
     rng = np.random.default_rng(1)
-    ms = []
+    ms, compute = [], []
     for _ in range(calls):
         a, length = float(rng.uniform(0, part.perimeter_mm)), float(rng.uniform(10, 80))
         theta = float(total_curvature_between(part.curve, a, length))
@@ -120,9 +120,12 @@ async def matching_latency(client: httpx.AsyncClient, calls: int) -> dict[str, A
         r = await client.post("/api/shapes/cam/segments", json={"length_mm": length, "total_curvature_rad": theta})
         ms.append((time.perf_counter() - t0) * 1000.0)
         r.raise_for_status()
-    arr = np.asarray(ms[1:])  # the first call builds the boundary table
+        compute.append(r.json()["compute_ms"])
+    arr, cpu = np.asarray(ms[1:]), np.asarray(compute[1:])  # the first call builds the boundary table
     return {"calls": calls, "perimeter_mm": round(part.perimeter_mm, 1), "first_call_ms": round(ms[0], 2),
-            "p50_ms": round(float(np.percentile(arr, 50)), 2), "p99_ms": round(float(np.percentile(arr, 99)), 2)}
+            "p50_ms": round(float(np.percentile(arr, 50)), 2), "p99_ms": round(float(np.percentile(arr, 99)), 2),
+            "compute_p50_ms": round(float(np.percentile(cpu, 50)), 3),
+            "compute_p99_ms": round(float(np.percentile(cpu, 99)), 3)}
 
 
 def summarize(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -180,8 +183,10 @@ def markdown(doc: dict[str, Any]) -> str:
         "## The matching alone over HTTP",
         "",
         f"`POST /api/shapes/cam/segments` ({match['perimeter_mm']} mm boundary), {match['calls']} calls with random "
-        f"L and θ: p50 {match['p50_ms']} ms, p99 {match['p99_ms']} ms per round trip (the first call, which builds "
-        f"the boundary table: {match['first_call_ms']} ms). Target: matching ≤ 10 ms.",
+        f"L and θ: the matching itself (`compute_ms` in each answer) p50 {match.get('compute_p50_ms', '–')} ms, "
+        f"p99 {match.get('compute_p99_ms', '–')} ms; the whole HTTP round trip p50 {match['p50_ms']} ms, p99 "
+        f"{match['p99_ms']} ms (the first call, which builds the boundary table: {match['first_call_ms']} ms). "
+        "Target: matching ≤ 10 ms.",
         "",
     ]
     return "\n".join(lines)
@@ -191,12 +196,16 @@ async def main(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="touchtrace-bench-loc-"))
     port = _free_port()
     doc: dict[str, Any] = {"machine": machine(), "time_scale": args.time_scale, "trials_per_part": args.trials}
+    if args.matching_only:  # keep the stored localizations, measure the matching again
+        doc = {**json.loads(args.out.with_suffix(".json").read_text()), "matching_machine": doc["machine"]}
     proc = serve(tmp / "bench.sqlite3", port, args.time_scale, tmp / "serve.log")
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
             await wait_healthy(client, proc)
             doc["matching"] = await matching_latency(client, args.matching_calls)
             print("matching:", doc["matching"], flush=True)
+            if args.matching_only:
+                return doc
             doc["calibration"] = await calibrate(client, args.time_scale)
             print("calibration:", doc["calibration"]["verification"]["summary"], flush=True)
             trials = []
@@ -227,6 +236,7 @@ if __name__ == "__main__":
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--matching-calls", type=int, default=200)
     p.add_argument("--out", type=Path, default=RESULTS / "service_localization")
+    p.add_argument("--matching-only", action="store_true", help="re-measure the matching, keep the stored rest")
     args = p.parse_args()
     result = asyncio.run(main(args))
     args.out.parent.mkdir(parents=True, exist_ok=True)

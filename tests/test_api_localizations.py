@@ -155,6 +155,8 @@ async def test_a_localization_finds_the_part_streams_its_rolls_and_is_stored(tmp
     assert est["chosen"] is not None and est["confidence"] >= 0.99
     assert final["pose"] == est["candidates"][est["chosen"]]["pose"]
     assert len(final["rolls"]) >= 2 and final["counters"]["rolls"] == len(final["rolls"])
+    # the procedure's time is robot time: the cell runs LOC_TIME_SCALE times faster than the wall clock
+    assert final["figures"]["duration_s"] > 3 * final["figures"]["wall_s"]
     assert all(r["length_mm"] > 0 and math.isfinite(r["theta_rad"]) for r in final["rolls"])
     assert final["part"]["perimeter_mm"] == pytest.approx(get_builtin("bean").perimeter_mm, rel=1e-6)
     assert len(final["part"]["outline_mm"]) > 200

@@ -52,8 +52,14 @@ async def run_jaw_procedure(
     on_event: Callable[[Any], None] | None = None,
     progress: Callable[[float], None] | None = None,
     stop: asyncio.Event | None = None,
+    time_scale: float = 1.0,
 ) -> P:
-    """Run `procedure` to its end on the devices; returns it (its `state`, `reason`, `result`)."""
+    """Run `procedure` to its end on the devices; returns it (its `state`, `reason`, `result`).
+
+    With a simulated cell `time_scale` times faster than the wall clock, pass the same `time_scale`:
+    the procedure's times (its events' `t_s`, the result's duration) are then robot (world) seconds."""
+    if not time_scale > 0:
+        raise ValueError(f"time_scale must be > 0, got {time_scale}")
     loop = asyncio.get_running_loop()
     t0 = loop.time()
     z_mm = procedure.motion.z_mm
@@ -77,7 +83,7 @@ async def run_jaw_procedure(
             elif rest_since is None:
                 rest_since = loop.time()
             at_rest = rest_since is not None and reading.t_host_s >= rest_since
-            sample = WristSample(reading.t_host_s - t0, reading.v1_v, reading.v2_v, where.x_mm, where.y_mm,
+            sample = WristSample((reading.t_host_s - t0) * time_scale, reading.v1_v, reading.v2_v, where.x_mm, where.y_mm,
                                  where.yaw_deg, at_rest)
             step = procedure.feed(sample)
             if step.command is not None:
