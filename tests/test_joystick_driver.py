@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import termios
 import threading
@@ -179,6 +180,28 @@ async def test_a_reply_the_host_has_not_read_is_never_flushed_with_the_backlog(m
             assert cell.sensor.frames_dropped > 0
             flushes = cell.sensor.backlog_flushes
             await asyncio.sleep(0.3)  # the reply is read: an unread backlog is flushed again
+            assert cell.sensor.backlog_flushes > flushes
+        finally:
+            os.close(fd)
+
+
+@pytest.mark.asyncio
+async def test_a_backlog_is_not_flushed_under_a_host_that_is_reading(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A flush between the host's poll and its read would make the read find nothing, which pyserial
+    # reports as a vanished device: while the host reads (slowly), new frames are dropped instead.
+    monkeypatch.setattr(serial_server, "BACKLOG_LIMIT_BYTES", 1024)
+    async with SimCell(part=CIRCLE, time_scale=10.0, adept_port=0) as cell:  # 1000 frames per wall second
+        fd = os.open(cell.serial_url, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            termios.tcflush(fd, termios.TCIFLUSH)
+            flushes = cell.sensor.backlog_flushes
+            for _ in range(25):  # a slow reader: 100 bytes every 20 ms, less than 20 ms of frames (~280)
+                await asyncio.sleep(0.02)
+                with contextlib.suppress(BlockingIOError):
+                    os.read(fd, 100)
+            assert cell.sensor.backlog_flushes == flushes
+            assert cell.sensor.frames_dropped > 0
+            await asyncio.sleep(0.1 + 2 * serial_server.READER_IDLE_S)  # nobody reads: now it is flushed
             assert cell.sensor.backlog_flushes > flushes
         finally:
             os.close(fd)

@@ -9,7 +9,9 @@ MAX_WALL_FRAMES_PER_S: when rate_hz * time_scale is above it, the sensor streams
 MAX_WALL_FRAMES_PER_S / time_scale world-Hz instead (seq stays gapless). Frames nobody reads pile up
 in the pty; past BACKLOG_LIMIT_BYTES the stale backlog is discarded, as a real sensor's frames are
 lost while no one listens. A reply (or injected bytes) the host may not have read yet is never
-discarded: while one may be in the backlog, new frames are dropped instead.
+discarded: while one may be in the backlog, new frames are dropped instead. So are they while the
+host is reading but behind (it read within READER_IDLE_S): flushing under a reader makes its read
+find nothing, which pyserial reports as a vanished device.
 
 Frames go out on time, as a sensor's own clock sends them: an event loop's timers are only as fine
 as its poll timeout (whole milliseconds, rounded up), which at 1 kHz would send frames up to 1 ms late
@@ -46,6 +48,7 @@ from drivers.sim.world import World
 
 MAX_WALL_FRAMES_PER_S = 1000.0
 BACKLOG_LIMIT_BYTES = 2048  # a Linux pty reports at most 4095 unread bytes: stay below it
+READER_IDLE_S = 0.1  # a backlog is flushed only when the host has read nothing for this long
 _MAX_OUT_BYTES = 65536  # our own queue when the pty itself is full
 _MAX_CATCH_UP_FRAMES = 100  # after a stall longer than this, skip ahead instead of bursting
 # The pty's count of unread bytes (FIONREAD) shows a write only once the kernel has moved it out of
@@ -122,6 +125,8 @@ class SerialSensorServer:
         self.device_path = ""
         self.frames_sent = 0
         self.backlog_flushes = 0  # times the unread backlog was thrown away (no one was reading)
+        self._last_backlog = 0
+        self._last_drain_t = -math.inf  # loop time the host last read from the pty
         self.frames_dropped = 0  # frames not sent because even our own queue was full
         self.commands = 0
         self._master = -1
@@ -254,11 +259,19 @@ class SerialSensorServer:
             return
         if droppable:
             backlog = self._backlog_bytes()
+            now = asyncio.get_running_loop().time()
+            if backlog < self._last_backlog:
+                self._last_drain_t = now  # the host read some
+            self._last_backlog = backlog
             if backlog > BACKLOG_LIMIT_BYTES:
-                if self._reply_may_be_unread(backlog):
-                    self.frames_dropped += 1  # a flush would lose the reply: lose this frame instead
+                if self._reply_may_be_unread(backlog) or now - self._last_drain_t < READER_IDLE_S:
+                    # a flush would lose the reply, or race a host that is reading (between its poll and
+                    # its read the bytes would vanish: a read of nothing, which pyserial takes for a
+                    # disconnect): lose this frame instead, as a UART's receiver loses what overruns it
+                    self.frames_dropped += 1
                     return
                 termios.tcflush(self._slave, termios.TCIFLUSH)
+                self._last_backlog = 0
                 self.backlog_flushes += 1
             if len(self._out) > _MAX_OUT_BYTES:
                 self.frames_dropped += 1
