@@ -110,6 +110,8 @@ async def test_calibration_through_the_drivers() -> None:
         assert out.state == "completed", out.reason
         assert cell.world.part is None  # the fixture left the world
         js_phys = JoystickPhysics(CellConfig().joystick, np.random.default_rng(0))
-        f = np.linspace(40.0, 140.0, 6)
+        top = float(np.max(out.calibration.force_g))
+        assert top >= 120.0  # the table covers most of the range a run uses
+        f = np.linspace(40.0, min(140.0, top), 6)  # a table says nothing of forces beyond what it measured
         truth = np.array([js_phys.bend_of_force(v) for v in f])
         assert np.max(np.abs(out.calibration.delta_mm_of(f) - truth)) < 0.03
