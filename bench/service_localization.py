@@ -92,7 +92,19 @@ async def calibrate(client: httpx.AsyncClient, time_scale: float) -> dict[str, A
     return {"id": done["id"], "wall_s": round(time.monotonic() - t0, 2), "verification": done["verification"]}
 
 
+async def devices_up(client: httpx.AsyncClient, timeout_s: float = 30.0) -> float:
+    """Wait until the service says every device is connected (its supervisor reconnects a dropped one
+    within its reconnect interval); returns how long that took."""
+    t0 = time.monotonic()
+    while (await client.get("/api/health")).json()["status"] != "ok":
+        if time.monotonic() - t0 > timeout_s:
+            raise RuntimeError(f"a device is still down after {timeout_s} s")
+        await asyncio.sleep(0.2)
+    return time.monotonic() - t0
+
+
 async def localize(client: httpx.AsyncClient, shape: str, method: str, seed: int, time_scale: float) -> dict[str, Any]:
+    waited = await devices_up(client)
     rng = np.random.default_rng([seed, len(shape)])
     body = {"shape": shape, "method": method, "placement_seed": seed, "approach_yaw_deg": float(rng.uniform(0, 360))}
     t0 = time.monotonic()
@@ -106,6 +118,7 @@ async def localize(client: httpx.AsyncClient, shape: str, method: str, seed: int
         "reason": done["reason"], "success": bool(truth.get("success")), "error_mm": truth.get("error_mm"),
         "rolls": done["counters"]["rolls"], "world_s": done["figures"].get("duration_s"),
         "wall_s": round(time.monotonic() - t0, 2), "confidence": (done.get("estimate") or {}).get("confidence"),
+        "waited_for_devices_s": round(waited, 2),
     }
 
 
@@ -140,6 +153,7 @@ def summarize(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "shape": shape, "method": method, "trials": len(sel),
                 "success_rate": sum(t["success"] for t in sel) / len(sel),
                 "failed_runs": sum(t["state"] != "completed" for t in sel),
+                "device_failures": sum("device failure" in t["reason"] for t in sel),
                 "median_rolls": float(np.median([t["rolls"] for t in sel])),
                 "median_world_s": float(np.median([t["world_s"] or 0 for t in sel])),
                 "median_wall_s": float(np.median([t["wall_s"] for t in sel])),
@@ -171,13 +185,18 @@ def markdown(doc: dict[str, Any]) -> str:
         "",
         "## Localizations",
         "",
-        "| part | method | trials | success | failed runs | rolls (median) | robot time (median s) | wall (median s) | median error (mm) |",
+        "| part | method | trials | success | failed runs (device failures) | rolls (median) | robot time (median s) | wall (median s) | median error (mm) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["summary"]:
         err = "–" if r["median_error_mm"] is None else f"{r['median_error_mm']:.2f}"
-        lines.append(f"| {r['shape']} | {r['method']} | {r['trials']} | **{r['success_rate']:.0%}** | {r['failed_runs']} | "
+        lines.append(f"| {r['shape']} | {r['method']} | {r['trials']} | **{r['success_rate']:.0%}** | "
+                     f"{r['failed_runs']} ({r['device_failures']}) | "
                      f"{r['median_rolls']:g} | {r['median_world_s']:.0f} | {r['median_wall_s']:.1f} | {err} |")
+    failed = [t for t in doc["trials"] if t["state"] != "completed"]
+    if failed:
+        lines += ["", "Runs that did not complete: " + "; ".join(
+            f"{t['shape']} {t['method']} #{t['seed']}: {t['state']}, {t['reason']}" for t in failed) + "."]
     lines += [
         "",
         "## The matching alone over HTTP",
