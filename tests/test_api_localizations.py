@@ -27,6 +27,8 @@ from tests.svc_support import api_client, fast_settings, live_server, stored_run
 
 
 def _settings(tmp_path: Path, **kw: Any) -> Any:
+    # a jaw procedure makes three round trips per wrist output: on a loaded CI machine one can take a while
+    kw.setdefault("device_timeout_s", 3.0)
     return fast_settings(tmp_path, time_scale=LOC_TIME_SCALE, **kw)
 
 

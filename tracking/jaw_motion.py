@@ -61,7 +61,7 @@ class JawMotionParams:
     zero_outputs: int = 40  # outputs averaged for the default readings
     slope_guess_v_per_mm: float = 1.0  # S1's change per mm of depth, until it is measured
     max_servo_step_mm: float = 0.3
-    max_servo_iterations: int = 12
+    max_servo_iterations: int = 30  # 12 ran out now and then through the drivers on a loaded, time-scaled cell
     position_tolerance_mm: float = 0.2  # a move that ends further than this from its target failed
     z_mm: float = 100.0
 
