@@ -28,7 +28,7 @@ from app.procedures import end_task, halt_robot
 from app.records import ProcedureRecords
 from app.shapes import ShapeRegistry
 from app.storage import Storage
-from app.streams import EventChannel, ProcedureChannel, json_safe
+from app.streams import EventChannel, ProcedureChannel, json_safe, remember
 from app.wrist_calibrations import WristCalibrationManager
 from drivers.errors import DeviceError
 from fitting.known_parts import TRACED_MODEL_SIGMA_MM, part_from_contour
@@ -139,7 +139,7 @@ class LocalizationManager:
             channel = ProcedureChannel("localization", lambda: self._status_live(holder["live"], outline=True),
                                        self.queue_size)
             live = holder["live"] = LiveLocalization(loc_id, req, procedure, channel, row)
-            self._remember(loc_id, channel)
+            remember(self._channels, loc_id, channel, KEEP_CHANNELS)
             self.active = live
             self.lease.detail = f" (localization {loc_id})"
             if req.placement is not None and req.real is not None:
@@ -174,8 +174,7 @@ class LocalizationManager:
         if not 0 < uncertainty <= 50:
             raise LocalizationRejected(f"uncertainty_mm must lie in (0, 50] mm, got {uncertainty:g}")
         start = start_facing(known.part, yaw, uncertainty_mm=uncertainty)
-        corners = [(start.x_mm, start.y_mm)]
-        if not bool(np.all(COBRA_600.contains(corners))):
+        if not bool(COBRA_600.contains((start.x_mm, start.y_mm))[0]):
             raise LocalizationRejected(
                 f"the start pose ({start.x_mm:.1f}, {start.y_mm:.1f}) mm for approach_yaw_deg {yaw:g} lies outside "
                 "the robot's workspace: choose another approach yaw"
@@ -209,7 +208,7 @@ class LocalizationManager:
             known, header = await self._traced_part(run_id)
         _, outline = known.part.curve.sample(OUTLINE_SPACING_MM)
         header.update(perimeter_mm=round(known.part.perimeter_mm, 4), simulated=self.cell.simulated,
-                      outline_mm=np.round(outline, 3).tolist(), real_part=header.get("real_part"))
+                      outline_mm=np.round(outline, 3).tolist())
         return known, header
 
     async def _traced_part(self, run_id: int) -> tuple[KnownPart, dict[str, Any]]:
@@ -260,12 +259,6 @@ class LocalizationManager:
             except PartError:
                 real = known.part
         return (rotation, shift), real
-
-    def _remember(self, loc_id: int, channel: ProcedureChannel) -> None:
-        self._channels[loc_id] = channel
-        finished = [i for i, ch in self._channels.items() if ch.end_message is not None]
-        for i in finished[: max(0, len(finished) - KEEP_CHANNELS)]:
-            del self._channels[i]
 
     # -- the procedure task ---------------------------------------------------------------------------------
     async def _run(self, live: LiveLocalization) -> None:
@@ -332,7 +325,7 @@ class LocalizationManager:
             ch.publish("slide", {"t_s": round(ev.t_s, 4), "slide_mm": round(ev.slide_mm, 3), "at_edge": ev.at_edge})
         elif isinstance(ev, BeliefUpdate):
             self._new_rolls(live, rolls)
-            live.estimate = json_safe(belief.to_json()) if belief is not None else None
+            live.estimate = belief.to_json() if belief is not None else None
             live.dirty = True
             ch.publish("belief", {"t_s": round(ev.t_s, 4), "rolls": ev.rolls, "confidence": round(ev.confidence, 6),
                                   "candidates": ev.candidates, "best_part_s_mm": ev.best_part_s_mm,
@@ -343,7 +336,7 @@ class LocalizationManager:
         proc = live.procedure
         slope = proc.calibration.s1_slope_v_per_mm
         for roll in rolls[len(live.rolls):]:
-            obs = json_safe(roll.observation(proc.errors, slope).to_json())
+            obs = roll.observation(proc.errors, slope).to_json()
             item = {"index": roll.index, "steps": roll.steps, "direction": obs["direction"],
                     "theta_rad": obs["theta_rad"], "length_mm": obs["length_mm"], "sigma_mm": obs["sigma_mm"],
                     "start_contact_mm": obs["start_contact_mm"], "end_contact_mm": obs["end_contact_mm"]}
@@ -376,7 +369,7 @@ class LocalizationManager:
             self._new_rolls(live, tuple(proc.rolls))
             result: LocalizationResult | None = proc.result if proc.state is RunState.COMPLETED else None
             if result is not None:
-                live.estimate = json_safe(result.estimate.to_json())
+                live.estimate = result.estimate.to_json()
                 live.truth = self._score(live, result)
             live.progress = 1.0 if result is not None else live.progress
             state = proc.state.value if proc.state is not RunState.RUNNING else RunState.FAILED.value
@@ -405,9 +398,8 @@ class LocalizationManager:
         placed = transformed_part(req.real, rotation, shift)
         score = score_estimate(live.procedure.model, result, req.real, placed, rotation, shift, true_s,
                                judge_on_real=req.header["part_source"] == "run")
-        return json_safe({"rotation_deg": round(math.degrees(rotation) % 360.0, 4),
-                          "shift_mm": [round(v, 3) for v in shift],
-                          "pose": true_pose(req.real, rotation, shift).to_json(), **score.to_json()})
+        return {"rotation_deg": round(math.degrees(rotation) % 360.0, 4), "shift_mm": [round(v, 3) for v in shift],
+                "pose": true_pose(req.real, rotation, shift).to_json(), **score.to_json()}
 
     # -- views ----------------------------------------------------------------------------------------------
     def _result(self, live: LiveLocalization) -> dict[str, Any]:
@@ -420,7 +412,8 @@ class LocalizationManager:
                      "robot_pose": [round(v, 4) for v in result.final_pose]}
         figures = {"wall_s": round(time.monotonic() - live.t0_wall, 3)}
         if result is not None:
-            figures.update(json_safe({k: v for k, v in result.to_json().items() if k != "estimate"}))
+            figures.update({k: v for k, v in result.to_json().items() if k != "estimate"})
+        # stored and reported: the seed method's impossible candidates carry -inf, which goes out as null
         return json_safe({"progress": live.progress, "rolls": live.rolls, "roll_steps": live.roll_steps,
                           "estimate": live.estimate, "pose": pose, "final_contact": final, "truth": live.truth,
                           "figures": figures})
@@ -459,7 +452,7 @@ class LocalizationManager:
         status = await self.status(loc_id)  # LocalizationNotFound
         ch = ProcedureChannel("localization", lambda: status, self.queue_size)
         ch.end(status)
-        self._remember(loc_id, ch)
+        remember(self._channels, loc_id, ch, KEEP_CHANNELS)
         return ch
 
     async def close(self) -> None:

@@ -12,7 +12,7 @@ import json
 import sqlite3
 from typing import Any
 
-from app.storage import PROCEDURE_TABLES, Storage, now_iso
+from app.storage import PROCEDURE_TABLES, Storage, json_or_none, now_iso
 
 _COLUMNS = "id, state, reason, header_json, params_json, created_at, ended_at, result_json"
 
@@ -32,7 +32,7 @@ class ProcedureRecords:
         return await self.storage.execute(
             f"INSERT INTO {self.table} (state, header_json, params_json, created_at, ended_at, result_json) "
             "VALUES (?, ?, ?, ?, ?, ?)",
-            (state, json.dumps(header), json.dumps(params), now_iso(), ended, _dumps(result)),
+            (state, json.dumps(header), json.dumps(params), now_iso(), ended, json_or_none(result)),
         )
 
     async def update(self, record_id: int, result: dict[str, Any]) -> None:
@@ -43,7 +43,7 @@ class ProcedureRecords:
     async def finish(self, record_id: int, *, state: str, reason: str, result: dict[str, Any] | None) -> None:
         await self.storage.execute(
             f"UPDATE {self.table} SET state = ?, reason = ?, result_json = ?, ended_at = ? WHERE id = ?",
-            (state, reason, _dumps(result), now_iso(), record_id),
+            (state, reason, json_or_none(result), now_iso(), record_id),
         )
 
     async def get(self, record_id: int) -> dict[str, Any] | None:
@@ -59,10 +59,6 @@ class ProcedureRecords:
             f"SELECT {_COLUMNS} FROM {self.table} WHERE state = 'completed' ORDER BY id DESC LIMIT 1",
         )
         return _row(rows[0]) if rows else None
-
-
-def _dumps(value: Any) -> str | None:
-    return None if value is None else json.dumps(value)
 
 
 def _row(r: sqlite3.Row) -> dict[str, Any]:

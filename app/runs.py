@@ -29,7 +29,7 @@ from app.positioning import NoClearPoint, back_away, centroid, outward_point
 from app.recording import ControlTiming, RecordingRobot
 from app.shapes import ShapeRegistry
 from app.storage import BatchWriter, Storage
-from app.streams import EventChannel, RunChannel
+from app.streams import EventChannel, RunChannel, remember
 from drivers.adept import Location
 from drivers.errors import DeviceError
 from drivers.joystick import JoystickReading
@@ -134,7 +134,7 @@ class RunManager:
             live = LiveRun(run_id, part, params, cal_id, calibration, channel, record)
             channel.status = self._status_of_live(live)
             channel.status_fn = lambda: self._status_of_live(live)
-            self._remember(channel)
+            remember(self._channels, channel.run_id, channel, KEEP_CHANNELS)
             self.active = live
             self.lease.detail = f" (run {run_id})"
             self.cell.set_part(part)
@@ -178,12 +178,6 @@ class RunManager:
             return BendCalibration.from_json(row["table"]), row["id"]
         except CalibrationError as exc:
             raise RunRejected(f"calibration {row['id']} cannot be used: {exc}") from None
-
-    def _remember(self, channel: RunChannel) -> None:
-        self._channels[channel.run_id] = channel
-        finished = [rid for rid, ch in self._channels.items() if ch.end_message is not None]
-        for rid in finished[: max(0, len(finished) - KEEP_CHANNELS)]:
-            del self._channels[rid]
 
     # -- the run task -------------------------------------------------------------------------------
     async def _run(self, live: LiveRun) -> None:
@@ -402,7 +396,7 @@ class RunManager:
         history = await self.storage.history_json(run_id)
         ch.points, ch.tangents, ch.modes = history["points"], history["tangents"], history["modes"]
         ch.end(status)
-        self._remember(ch)
+        remember(self._channels, ch.run_id, ch, KEEP_CHANNELS)
         return ch
 
 

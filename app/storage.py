@@ -400,7 +400,7 @@ class Storage:
             self._execute_sync,
             "INSERT INTO calibrations (source, state, params_json, created_at, ended_at, table_json, figures_json) "
             "VALUES (?, ?, ?, ?, ?, ?, ?)",
-            (source, state, json.dumps(params), now_iso(), ended, _dumps(table), _dumps(figures)),
+            (source, state, json.dumps(params), now_iso(), ended, json_or_none(table), json_or_none(figures)),
         )
 
     async def finish_calibration(
@@ -411,7 +411,7 @@ class Storage:
             self._execute_sync,
             "UPDATE calibrations SET state = ?, reason = ?, table_json = ?, figures_json = ?, ended_at = ? "
             "WHERE id = ?",
-            (state, reason, _dumps(table), _dumps(figures), now_iso(), cal_id),
+            (state, reason, json_or_none(table), json_or_none(figures), now_iso(), cal_id),
         )
 
     async def get_calibration(self, cal_id: int) -> dict[str, Any] | None:
@@ -456,7 +456,7 @@ def json_object(obj: dict[str, Any]) -> str:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False)
 
 
-def _dumps(value: Any) -> str | None:
+def json_or_none(value: Any) -> str | None:
     return None if value is None else json.dumps(value)
 
 

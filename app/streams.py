@@ -19,7 +19,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
@@ -156,6 +156,17 @@ class Channel:
         for sub in tuple(self.subscribers):
             sub.offer(end_message, last=True)
         self.subscribers.clear()
+
+
+ChannelT = TypeVar("ChannelT", bound=Channel)
+
+
+def remember(channels: dict[int, ChannelT], key: int, channel: ChannelT, keep_finished: int) -> None:
+    """Keep `channel` under `key`, and of the finished ones (for late joiners) only the newest `keep_finished`."""
+    channels[key] = channel
+    finished = [k for k, ch in channels.items() if ch.end_message is not None]
+    for k in finished[: max(0, len(finished) - keep_finished)]:
+        del channels[k]
 
 
 class RunChannel(Channel):

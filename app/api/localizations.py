@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Query, WebSocket, status
 
-from app.api.deps import services
+from app.api.deps import services, stop_and_report
 from app.cellhost import CellUnavailable
 from app.lease import CellBusy
 from app.localizations import KnownPartNotFound, LocalizationNotFound, LocalizationRejected
@@ -65,15 +64,9 @@ async def get_localization(loc_id: int, svc=Depends(services)) -> dict[str, Any]
              responses={409: {"description": "it is not running"}})
 async def stop_localization(loc_id: int, svc=Depends(services)) -> dict[str, Any]:
     live = svc.localizations.active
-    if svc.localizations.stop(loc_id):
-        assert live is not None and live.task is not None
-        await asyncio.wait({live.task}, timeout=STOP_WAIT_S)
-        return await svc.localizations.status(loc_id)
-    try:
-        st = await svc.localizations.status(loc_id, outline=False)
-    except LocalizationNotFound as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.args[0]) from None
-    raise HTTPException(status.HTTP_409_CONFLICT, f"localization {loc_id} is not running (it is {st['state']})")
+    return await stop_and_report(svc.localizations.stop(loc_id), live.task if live else None,
+                                 lambda: svc.localizations.status(loc_id), LocalizationNotFound,
+                                 f"localization {loc_id}", STOP_WAIT_S)
 
 
 @router.websocket("/localizations/{loc_id}/stream")

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any, Literal
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Query, Response, WebSocket, status
 
-from app.api.deps import services
+from app.api.deps import services, stop_and_report
 from app.cellhost import CellUnavailable
 from app.lease import CellBusy
 from app.runs import RunNotFound, RunRejected
@@ -69,16 +68,8 @@ async def get_run(run_id: int, svc=Depends(services)) -> dict[str, Any]:
 )
 async def stop_run(run_id: int, svc=Depends(services)) -> dict[str, Any]:
     live = svc.runs.active
-    if svc.runs.stop(run_id):
-        assert live is not None and live.task is not None
-        # the runner halts the robot and the run's state is stored before we answer (or we say it is stopping)
-        await asyncio.wait({live.task}, timeout=STOP_WAIT_S)
-        return await svc.runs.status(run_id)
-    try:
-        st = await svc.runs.status(run_id)
-    except RunNotFound as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.args[0]) from None
-    raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} is not running (it is {st['state']})")
+    return await stop_and_report(svc.runs.stop(run_id), live.task if live else None, lambda: svc.runs.status(run_id),
+                                 RunNotFound, f"run {run_id}", STOP_WAIT_S)
 
 
 @router.get(

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Response, status
 
-from app.api.deps import services
+from app.api.deps import services, stop_and_report
 from app.cellhost import CellUnavailable
 from app.lease import CellBusy
 from app.schemas_jaw import WristCalibrationRequest, WristCalibrationStatus
@@ -67,13 +66,6 @@ async def get_wrist_calibration(cal_id: int, svc=Depends(services)) -> dict[str,
              summary="Stop a running wrist calibration (the robot halts)",
              responses={409: {"description": "it is not running"}})
 async def stop_wrist_calibration(cal_id: int, svc=Depends(services)) -> dict[str, Any]:
-    task = svc.wrist_calibrations.task
-    if svc.wrist_calibrations.stop(cal_id):
-        if task is not None:
-            await asyncio.wait({task}, timeout=STOP_WAIT_S)
-        return await svc.wrist_calibrations.status(cal_id)
-    try:
-        st = await svc.wrist_calibrations.status(cal_id)
-    except WristCalibrationNotFound as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.args[0]) from None
-    raise HTTPException(status.HTTP_409_CONFLICT, f"wrist calibration {cal_id} is not running (it is {st['state']})")
+    return await stop_and_report(svc.wrist_calibrations.stop(cal_id), svc.wrist_calibrations.task,
+                                 lambda: svc.wrist_calibrations.status(cal_id), WristCalibrationNotFound,
+                                 f"wrist calibration {cal_id}", STOP_WAIT_S)
