@@ -91,6 +91,7 @@ class SerialLineClient(Generic[ReadingT]):
         self._frame_event = asyncio.Event()
         self._lock = asyncio.Lock()
         self._reply: asyncio.Future[_Reply] | None = None
+        self._before_reply: ReadingT | None = None  # the last frame on the line before the last reply
         # After a command timed out its reply may still come: until this loop time (None: no reply
         # is owed) the next command waits for it, so it cannot answer the next command.
         self._stale_deadline: float | None = None
@@ -209,7 +210,9 @@ class SerialLineClient(Generic[ReadingT]):
         return self._latest
 
     # -- commands -------------------------------------------------------------------------------
-    async def _command(self, line: bytes, what: str) -> None:
+    async def _command(self, line: bytes, what: str) -> ReadingT | None:
+        """Send one command and wait for its reply; returns the last frame that came before the reply
+        on the line (None if none had come), so that a caller can tell the frames sent after it."""
         async with self._lock:
             self._raise_if_down()
             await self._let_stale_reply_pass()
@@ -236,6 +239,7 @@ class SerialLineClient(Generic[ReadingT]):
                 self._reply = None
         if not reply.ok:
             raise self.refused_error(f"{self.refuser} refused {what}: {reply.text or 'no reason given'}")
+        return self._before_reply
 
     def _owe_stale_reply(self) -> None:
         """The command went out but its reply did not come (yet): the line is out of step."""
@@ -275,6 +279,7 @@ class SerialLineClient(Generic[ReadingT]):
                 self._latest = reading
                 got_frame = True
             elif self._reply is not None and not self._reply.done():
+                self._before_reply = self._latest
                 self._reply.set_result(item)
             else:  # a reply nobody waits for (a late one after a timeout) is dropped
                 self._stale_arrived.set()

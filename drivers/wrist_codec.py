@@ -8,8 +8,9 @@ DAQ to host, interleaved on one line:
            (sent uppercase): XOR of every byte between `W` and `*`. Each output is the mean of `AVG`
            consecutive raw readings (3 by default, as in seed 001).
   replies  `OK\\r\\n` or `ERR <text>\\r\\n`, one for each host command.
-Host to DAQ: `RATE <hz>\\r\\n` (outputs per second, 10..1000) and `AVG <n>\\r\\n` (raw readings per
-output, 1..16).
+Host to DAQ: `RATE <hz>\\r\\n` (outputs per second, 10..1000), `AVG <n>\\r\\n` (raw readings per
+output, 1..16) and `SYNC\\r\\n`, which changes nothing: its `OK` is a mark in the stream, since every
+output after it on the line was taken after the DAQ read the command.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ __all__ = [
     "encode_ok",
     "encode_output",
     "encode_rate",
+    "encode_sync",
     "parse_daq_command",
 ]
 
@@ -91,6 +93,10 @@ def encode_avg(n: int) -> bytes:
     return b"AVG %d\r\n" % n
 
 
+def encode_sync() -> bytes:
+    return b"SYNC\r\n"
+
+
 class OutputParser(LineParser["WristOutput | Reply"]):
     """Incremental parser of the DAQ's byte stream: feed bytes, get outputs and replies.
 
@@ -128,8 +134,8 @@ class OutputParser(LineParser["WristOutput | Reply"]):
 # -- the DAQ's side: host commands ---------------------------------------------------------------------
 @dataclass(frozen=True)
 class DaqCommand:
-    name: str  # "RATE" | "AVG"
-    value: int
+    name: str  # "RATE" | "AVG" | "SYNC"
+    value: int  # 0 for SYNC
 
 
 def parse_daq_command(line: bytes) -> DaqCommand:
@@ -141,6 +147,10 @@ def parse_daq_command(line: bytes) -> DaqCommand:
     if not words:
         raise HostCommandError("empty command")
     name = words[0].upper()
+    if name == "SYNC":
+        if len(words) != 1:
+            raise HostCommandError("SYNC takes no argument")
+        return DaqCommand(name, 0)
     limits = {"RATE": (RATE_MIN_HZ, RATE_MAX_HZ, "Hz"), "AVG": (AVG_MIN, AVG_MAX, "readings")}
     if name not in limits:
         raise HostCommandError(f"unknown command {words[0][:20]!r}")

@@ -2,11 +2,13 @@
 
 One sample per DAQ output: the output, then WHERE and STATE (which also feed the controller's
 watchdog while a velocity is held). Each command goes to the robot at once; after a motion command the
-outputs already queued are dropped, and an output counts as taken at rest only if it arrived after the
-first STATE that reported IDLE: on a fast (time-scaled) cell the few milliseconds between an output and
-the STATE reply are many world milliseconds, and an output from the end of a move must not pass for one
-taken at rest. When the loop falls behind the stream (a time-scaled cell can outrun three round trips
-per output) it skips to the newest output, so an approach stops on what the wrist reads now.
+outputs already queued are dropped. An output counts as taken at rest only if the DAQ took it after the
+host saw the first STATE that reported IDLE. Its arrival time cannot tell: a serial line (a USB adapter's
+latency timer, a pty's flip buffer on a busy host) can deliver an output from the end of a move after
+the TCP reply that said IDLE. So on that first IDLE the runner sends the DAQ a SYNC, and only outputs
+after its OK on the line count. When the loop falls behind the stream (a time-scaled cell can outrun
+three round trips per output) it skips to the newest output, so an approach stops on what the wrist
+reads now.
 
 `on_event` is a plain, non-blocking callback; `progress` gets the procedure's fraction done. A set
 `stop` event, a device failure or a cancellation ends the procedure (STOPPED or FAILED, with the
@@ -22,7 +24,7 @@ from typing import Any, TypeVar
 
 from drivers.adept import AdeptClient
 from drivers.errors import DeviceError
-from drivers.wrist import WristClient
+from drivers.wrist import WristClient, WristReading
 from tracking.jaw_motion import JawProcedure, WristSample
 from tracking.types import Halt, MoveTo, RunState, Step, Velocity
 
@@ -64,7 +66,8 @@ async def run_jaw_procedure(
     t0 = loop.time()
     z_mm = procedure.motion.z_mm
     last_progress = -1.0
-    rest_since: float | None = None  # host time of the first IDLE after the last motion
+    resting = False  # the robot has reported IDLE since the last motion command
+    rest_mark: WristReading | None = None  # the last output before the SYNC sent on that IDLE
     try:
         wrist.discard_unread()
         while procedure.state is RunState.RUNNING:
@@ -79,16 +82,16 @@ async def run_jaw_procedure(
             where = await robot.where()
             status = await robot.status()
             if status.state != "IDLE":
-                rest_since = None
-            elif rest_since is None:
-                rest_since = loop.time()
-            at_rest = rest_since is not None and reading.t_host_s >= rest_since
-            sample = WristSample((reading.t_host_s - t0) * time_scale, reading.v1_v, reading.v2_v, where.x_mm, where.y_mm,
-                                 where.yaw_deg, at_rest)
+                resting = False
+            elif not resting:
+                resting, rest_mark = True, await wrist.sync()
+            at_rest = resting and reading.is_after(rest_mark)
+            sample = WristSample((reading.t_host_s - t0) * time_scale, reading.v1_v, reading.v2_v, where.x_mm,
+                                 where.y_mm, where.yaw_deg, at_rest)
             step = procedure.feed(sample)
             if step.command is not None:
                 await _apply(robot, step.command, z_mm)
-                rest_since = None
+                resting = False
                 if not isinstance(step.command, Velocity):
                     wrist.discard_unread()
             _emit(step, on_event)

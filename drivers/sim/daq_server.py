@@ -3,7 +3,7 @@
 The pty plumbing (raw mode, the wall-rate cap, the backlog of unread outputs, the optional symlink,
 pause/inject for faults) is the joystick server's, reused; this server only changes what goes on the
 line, `W,<seq>,<v1>,<v2>*<cs>` outputs of the world's wrist at `rate_hz` in world time, and which
-commands it answers (RATE, AVG).
+commands it answers (RATE, AVG, SYNC; SYNC's OK goes out in order after the outputs already sent).
 
     async with SimCell(part=..., adept_port=0) as cell, daq_on(cell) as daq:
         async with WristClient(daq.device_path) as wrist, AdeptClient(*cell.adept_address) as robot:
@@ -52,7 +52,7 @@ class DaqServer(SerialSensorServer):
             command = parse_daq_command(line)
             if command.name == "RATE":
                 self.rate_hz = float(command.value)
-            else:
+            elif command.name == "AVG":
                 wrist = self._world.wrist
                 assert wrist is not None
                 wrist.cfg = wrist.cfg.model_copy(update={"readings_per_output": command.value})
