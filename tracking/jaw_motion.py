@@ -27,6 +27,8 @@ __all__ = ["JawMotionParams", "JawProcedure", "ProcGen", "ProcedureError", "Wris
 
 T = TypeVar("T")
 SATURATED_V = 0.3  # S1 this low is pinned near the bottom of its 0-5 V range
+MAX_EXTRA_BACKOFFS = 3  # back-offs after defaults that still read a contact
+MIN_REAPPROACH_SHARE = 0.125  # a hold's re-approaches slow down to this share of the approach speed
 ProcGen = Generator[Command | None, "WristSample", T]
 
 
@@ -112,6 +114,7 @@ class JawProcedure:
         self._slope_pairs: list[tuple[float, float]] = []  # (depth command, S1) in the current contact
         self._depth_cmd_mm = 0.0
         self._gen: ProcGen[Any] | None = None
+        self.last_sample: WristSample | None = None  # the sample being handled (the newest fed)
         self._events: list[Any] = []
 
     # -- driving ---------------------------------------------------------------------------------
@@ -120,6 +123,7 @@ class JawProcedure:
         if self.state is not RunState.RUNNING:
             return step
         self.t_s = sample.t_s
+        self.last_sample = sample
         self._events = step.events
         try:
             if self._gen is None:
@@ -215,13 +219,26 @@ class JawProcedure:
         return (yield from self.move_to(cx + ca * rx - sa * ry, cy + sa * rx + ca * ry, yaw + angle_deg))
 
     def measure_defaults(self) -> ProcGen[tuple[float, float]]:
-        """Both channels' default readings, taken off contact (they drift; the seed's Δv are from them)."""
-        frames = yield from self.read(self.motion.zero_outputs)
-        v1 = [f.v1_v for f in frames]
-        v2 = [f.v2_v for f in frames]
-        self.defaults_v = (mean(v1), mean(v2))
-        self.defaults_se_v = (standard_error(v1), standard_error(v2))
-        return self.defaults_v
+        """Both channels' default readings, taken off contact (they drift; the seed's Δv are from them).
+
+        The defaults only drift upward (seed 001 §2.2), so an S1 default well below the last one means the
+        jaw still touches the part (a back-off that did not clear it, a slide onto another feature): the
+        jaw backs off further and reads again."""
+        m = self.motion
+        for _ in range(MAX_EXTRA_BACKOFFS + 1):
+            frames = yield from self.read(m.zero_outputs)
+            v1 = [f.v1_v for f in frames]
+            v2 = [f.v2_v for f in frames]
+            defaults, last = (mean(v1), mean(v2)), self.defaults_v
+            if last is None or defaults[0] >= last[0] - 0.5 * m.contact_drop_v:
+                self.defaults_v = defaults
+                self.defaults_se_v = (standard_error(v1), standard_error(v2))
+                return defaults
+            yield from self.back_off()
+        raise ProcedureError(
+            f"the jaw still touches the part after backing off {MAX_EXTRA_BACKOFFS} more times "
+            f"(S1 reads {defaults[0]:.2f} V, its last default was {last[0]:.2f} V)"
+        )
 
     def back_off(self) -> ProcGen[WristSample]:
         self._slope_pairs.clear()
@@ -238,7 +255,11 @@ class JawProcedure:
         _, _, nx, ny = jaw_axes(yaw)
         threshold = self.defaults_v[0] - m.contact_drop_v
         command = Velocity(nx * speed, ny * speed)
-        sample = yield command
+        sample = self.last_sample  # the one that ended the previous primitive, at rest
+        if sample is None or not sample.robot_idle:
+            sample = (yield from self.read(1))[0]
+        if sample.v1_v > threshold:  # not touching yet; moving in from a contact would only press deeper
+            sample = yield command
         while sample.v1_v > threshold:
             if (sample.x_mm - x0) * nx + (sample.y_mm - y0) * ny > limit:
                 yield Halt()
@@ -257,23 +278,36 @@ class JawProcedure:
         m = self.motion
         if self.defaults_v is None:
             raise ProcedureError("the default readings must be taken before holding S1")
+        trace: list[str] = []  # what each correction saw, for the error message
+        speed = m.approach_speed_mm_s
         for _ in range(m.max_servo_iterations):
             frames = yield from self.read(m.hold_outputs)
             v1 = mean([f.v1_v for f in frames])
-            if v1 > self.defaults_v[0] - 0.5 * m.contact_drop_v or v1 < SATURATED_V:
-                # contact lost, or pressed so hard that S1 saturates (its reading says nothing of how
-                # deep): find the contact again from a known gap
+            if v1 < SATURATED_V:
+                # pressed so hard that S1 saturates (a late stop on a busy host): its reading says nothing
+                # of how deep, so step out by half a back-off at a time until it reads again
+                trace.append(f"{v1:.2f} V saturated")
+                self._depth_cmd_mm -= 0.5 * m.backoff_mm
+                yield from self.translate(0.0, -0.5 * m.backoff_mm)
+                continue
+            if v1 > self.defaults_v[0] - 0.5 * m.contact_drop_v:
+                # contact lost: find it again from a known gap, slower each time, so that a late stop
+                # presses in less
+                trace.append(f"{v1:.2f} V lost")
+                speed = max(0.5 * speed, MIN_REAPPROACH_SHARE * m.approach_speed_mm_s)
                 yield from self.back_off()
-                yield from self.approach()
+                yield from self.approach(speed_mm_s=speed)
                 continue
             self._record_slope(v1)
             error = v1 - m.hold_v  # > 0: too little force, push in
             if abs(error) <= m.hold_tolerance_v:
                 return frames
             step = max(-m.max_servo_step_mm, min(m.max_servo_step_mm, error / self.slope_v_per_mm))
+            trace.append(f"{v1:.3f} V gain {self.slope_v_per_mm:.2f} V/mm step {step:+.3f} mm")
             self._depth_cmd_mm += step
             yield from self.translate(0.0, step)
-        raise ProcedureError(f"S1 could not be held at {m.hold_v:.2f} V in {m.max_servo_iterations} corrections")
+        raise ProcedureError(f"S1 could not be held at {m.hold_v:.2f} V in {m.max_servo_iterations} corrections; "
+                             f"the last ones saw: {'; '.join(trace[-6:])}")
 
     def _record_slope(self, v1: float) -> None:
         """S1 against the commanded depth in this contact: its slope is the servo's gain."""

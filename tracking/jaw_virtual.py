@@ -3,11 +3,20 @@
 Each loop advances the world by one wrist output period, samples the wrist and the robot (as WHERE and
 STATE would report them), feeds the procedure, and applies its command to the robot model. A command
 the controller refuses, or running past the time limit, stops the procedure and halts the robot.
+
+`HostTiming` models a host that reads the line late (a loaded PC, or a time-scaled cell, where a few
+wall milliseconds are many world ones): each sample reaches the procedure `lag_s` after it was taken,
+and the host may stall now and then, doing nothing at all (no command, so no watchdog feed either);
+after a stall it goes on from the newest sample, as the real-time runner skips ahead. The robot's own
+command latency is the world's.
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from drivers.sim.config import CellConfig
@@ -17,12 +26,36 @@ from drivers.sim.wrist import WristConfig, mount_wrist
 from fitting.localization import jaw_axes
 from fitting.parts import Part, part_from_json
 from tracking.jaw_motion import JawProcedure, WristSample
-from tracking.types import Halt, MoveTo, RunState, Velocity
+from tracking.types import Halt, MoveTo, RunState, Step, Velocity
 from tracking.wrist_calibration import CalibrationParams, CalibrationProcedure, CalibrationSetup, WristCalibration
 
 # The calibration's immobilised part (Figure 4): a 40 mm disc; the jaw at yaw 0 touches its lowest point.
 FIXTURE_SPEC: dict[str, Any] = {"name": "wrist-fixture", "kind": "circle", "center_mm": [400.0, 40.0],
                                 "radius_mm": 20.0}
+
+
+@dataclass(frozen=True)
+class HostTiming:
+    """When the host sees each sample: `lag_s` after it was taken, and not at all while stalled; a stall
+    of `stall_s` starts every `stall_every_s` (0: never), `stall_phase_s` into the run."""
+
+    lag_s: float = 0.0
+    stall_every_s: float = 0.0
+    stall_s: float = 0.0
+    stall_phase_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("lag_s", "stall_every_s", "stall_s", "stall_phase_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.stall_every_s and self.stall_s >= self.stall_every_s:
+            raise ValueError("stall_s must be shorter than stall_every_s: the host would never run")
+
+    def stalled(self, t_s: float) -> bool:
+        if not (self.stall_every_s and self.stall_s):
+            return False
+        return (t_s - self.stall_phase_s) % self.stall_every_s < self.stall_s
 
 
 def wrist_world(part: Part | None, config: CellConfig | None = None, wrist: WristConfig | None = None) -> World:
@@ -53,19 +86,31 @@ def run_procedure_virtual(
     *,
     max_time_s: float = 7200.0,
     on_event: Callable[[Any], None] | None = None,
+    host: HostTiming | None = None,
 ) -> JawProcedure:
     """Run a procedure to its end in world time; the robot is halted whatever happens."""
     if world.wrist is None:
         raise ValueError("the world has no wrist: mount one (drivers.sim.wrist.mount_wrist) first")
+    host = host or HostTiming()
     period = 1.0 / world.wrist.cfg.rate_hz
     deadline = world.t + max_time_s
     robot = world.robot
     t = world.t
+    in_flight: deque[WristSample] = deque()  # taken, not yet seen by the host
     try:
         while procedure.state is RunState.RUNNING:
-            robot.touch()  # the runner's WHERE of every loop feeds the controller's watchdog
-            step = procedure.feed(sample_of(world))
+            in_flight.append(sample_of(world))
+            step = Step()
+            if not host.stalled(world.t):
+                robot.touch()  # the runner's WHERE of every loop feeds the controller's watchdog
+                newest = None
+                while in_flight and world.t - in_flight[0].t_s >= host.lag_s - 1e-9:
+                    newest = in_flight.popleft()  # behind the stream: the runner skips to the newest
+                if newest is not None:
+                    step = procedure.feed(newest)
             if step.command is not None:
+                if not isinstance(step.command, Velocity):
+                    in_flight.clear()  # the real runner drops the outputs queued before a motion command
                 try:
                     apply_command(world, step.command)
                 except RobotFault as exc:

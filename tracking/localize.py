@@ -40,7 +40,7 @@ from fitting.localization import (
 )
 from fitting.parts import Part, PartError, load_part_file
 from tracking.jaw_motion import JawProcedure, ProcGen, jaw_axes
-from tracking.jaw_virtual import run_procedure_virtual, wrist_world
+from tracking.jaw_virtual import HostTiming, run_procedure_virtual, wrist_world
 from tracking.rolling import Roller, RollingParams, RollResult, require_calibration
 from tracking.types import RunState
 from tracking.wrist_calibration import WristCalibration
@@ -317,6 +317,7 @@ def run_trial(
     wrist: WristConfig | None = None,
     on_event: Callable[[Any], None] | None = None,
     truth: Part | None = None,
+    host: HostTiming | None = None,
 ) -> TrialRecord:
     """One trial. `truth` is the real part when the known model only approximates it (a traced
     contour); then the estimate is judged by where it puts the contact on the real part."""
@@ -327,7 +328,7 @@ def run_trial(
     cell = (config or CellConfig()).model_copy(update={"seed": seed})
     world = wrist_world(placed, cell, wrist)
     procedure = LocalizationProcedure(known, calibration, setup.start, params)
-    run_procedure_virtual(world, procedure, on_event=on_event)
+    run_procedure_virtual(world, procedure, on_event=on_event, host=host)
     result: LocalizationResult | None = procedure.result
     score = None
     if procedure.state is RunState.COMPLETED and result is not None and result.estimate.best is not None:
