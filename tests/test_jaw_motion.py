@@ -74,14 +74,19 @@ def pressed(depth_mm: float) -> Callable[[Scripted], ProcGen[Any]]:
     return script
 
 
-def test_an_approach_that_starts_in_contact_stays_where_it_is() -> None:
+def pressed_then(depth_mm: float, primitive: str) -> Callable[[Scripted], ProcGen[Any]]:
+    """`pressed(depth_mm)`, then one primitive (its commands marked with its name); returns where the
+    jaw was pressed to and what the primitive returned."""
     def script(p: Scripted) -> ProcGen[Any]:
-        where = yield from pressed(0.5)(p)
-        p.mark("approach")
-        sample = yield from p.approach()
-        return where, sample
+        where = yield from pressed(depth_mm)(p)
+        p.mark(primitive)
+        return where, (yield from getattr(p, primitive)())
 
-    proc = run(script)
+    return script
+
+
+def test_an_approach_that_starts_in_contact_stays_where_it_is() -> None:
+    proc = run(pressed_then(0.5, "approach"))
     assert proc.state is RunState.COMPLETED, proc.reason
     (x, y), sample = proc.result
     assert not any(isinstance(c, Velocity) for c in proc.since("approach"))  # it never pushed in
@@ -90,13 +95,7 @@ def test_an_approach_that_starts_in_contact_stays_where_it_is() -> None:
 
 
 def test_a_hold_that_starts_saturated_steps_out_and_never_presses_in() -> None:
-    def script(p: Scripted) -> ProcGen[Any]:
-        where = yield from pressed(2.5)(p)  # 500 g: S1 pinned at the bottom of its range
-        p.mark("hold")
-        frames = yield from p.hold()
-        return where, frames
-
-    proc = run(script)
+    proc = run(pressed_then(2.5, "hold"))  # 500 g: S1 pinned at the bottom of its range
     assert proc.state is RunState.COMPLETED, proc.reason
     (x, y), frames = proc.result
     assert sum(f.v1_v for f in frames) / len(frames) == pytest.approx(2.1, abs=0.03)
@@ -110,12 +109,7 @@ def test_a_hold_that_starts_saturated_steps_out_and_never_presses_in() -> None:
 
 
 def test_after_a_lost_contact_the_hold_approaches_again_at_half_speed() -> None:
-    def script(p: Scripted) -> ProcGen[Any]:
-        yield from pressed(-1.0)(p)  # 1 mm short of the part: the contact is lost
-        p.mark("hold")
-        return (yield from p.hold())
-
-    proc = run(script)
+    proc = run(pressed_then(-1.0, "hold"))  # 1 mm short of the part: the contact is lost
     assert proc.state is RunState.COMPLETED, proc.reason
     speeds = {round((c.vx_mm_s ** 2 + c.vy_mm_s ** 2) ** 0.5, 6) for c in proc.since("hold") if isinstance(c, Velocity)}
     assert speeds == {0.5 * proc.motion.approach_speed_mm_s}
