@@ -253,3 +253,44 @@ def test_saturated_readings_give_no_points() -> None:
     tr = Tracker(TrackingParams(speed_mm_s=5.0))
     steps = [tr.feed(s) for s in circle_samples(30.0, force_g=169.0, turns=0.05)]
     assert not events_of(steps, ContactPoint)
+
+
+def test_the_direct_lapack_calls_match_numpy_to_the_bit_and_refuse_singular_systems() -> None:
+    from tracking.estimators import _lstsq, _solve
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        m, n = int(rng.integers(3, 12)), int(rng.integers(2, 4))
+        u = np.sort(rng.uniform(-0.5, 0.5, m))
+        a = np.column_stack([u * u, u, np.ones_like(u)][3 - n:])
+        b = rng.normal(size=m)
+        assert np.array_equal(_lstsq(a, b), np.linalg.lstsq(a, b, rcond=None)[0])
+        assert np.array_equal(_solve(a.T @ a, a.T @ b), np.linalg.solve(a.T @ a, a.T @ b))
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve(np.zeros((3, 3)), np.ones(3))
+
+
+@pytest.mark.parametrize("lookback", [1, 32])
+def test_the_fit_window_found_from_the_newest_bins_is_the_full_scans(lookback: int,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """LocalFit looks for its window's start among the newest bins first (widening the look-back
+    fourfold until it finds one); on a path that doubles back it must pick what a scan of every bin
+    picks. A look-back of one bin makes it widen on nearly every fit."""
+    from tracking import estimators
+    from tracking.estimators import LocalFit
+
+    monkeypatch.setattr(estimators, "_WINDOW_LOOKBACK", lookback)
+    fit = LocalFit(5.0, bins=24)
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for i in range(3000):
+        t += rng.uniform(0.0, 0.2) * (1 if (i // 300) % 3 else -0.5)  # forward, and now and then back
+        fit.add(20.0 * math.cos(t / 20.0), 20.0 * math.sin(t / 20.0) + rng.normal(0.0, 0.02))
+        if i % 7 == 0 and fit._len:
+            n = fit._len
+            d2 = ((fit._xy[:n] - fit._xy[n - 1]) ** 2).sum(axis=1)
+            far = np.flatnonzero(d2 > fit.window_mm ** 2)
+            first = int(far[-1]) + 1 if far.size else 0
+            expected = fit._xy[first:n].copy()
+            got = fit._window()
+            assert np.array_equal(got[: n - first], expected)

@@ -23,12 +23,43 @@ import math
 from collections import deque
 
 import numpy as np
+from scipy.linalg.lapack import dgelsd, dgelsd_lwork, dgesv
 
 from tracking.params import TrackingParams
 
 Heading = tuple[float, float]  # (theta_rad, kappa_per_mm)
 _KAPPA_MAX = 0.5  # 1/mm: a 2 mm radius; anything sharper is a bad fit, not the part
 _TURN_MAX = 0.5  # rad: the most a fit is extrapolated along its curvature
+_WINDOW_LOOKBACK = 32  # bins scanned first when looking for the window's start
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.solve for the tiny normal equations, through LAPACK's dgesv directly: the same LU,
+    the same result to the bit, a fifth of the call overhead (it runs once per fit, at every sample
+    at high speed)."""
+    _, _, x, info = dgesv(a, b)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x
+
+
+_LSTSQ_WORK: dict[tuple[int, int], tuple[int, int, float]] = {}  # (rows, columns): lwork, liwork, rcond
+
+
+def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.lstsq(a, b, rcond=None)[0] through LAPACK's dgelsd directly (the routine numpy calls,
+    with numpy's default rcond, so the same result to the bit), with its workspace sizes kept per
+    shape: half the call overhead."""
+    m, n = a.shape
+    work = _LSTSQ_WORK.get((m, n))
+    if work is None:
+        rcond = float(np.finfo(np.float64).eps) * max(m, n)
+        lwork, liwork, _ = dgelsd_lwork(m, n, 1, rcond)
+        work = _LSTSQ_WORK[(m, n)] = (int(lwork), int(liwork), rcond)
+    x, _, _, info = dgelsd(a, b, work[0], work[1], work[2])
+    if info != 0:
+        raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+    return x[:n]
 
 
 def wrap_near(angle: float, reference: float) -> float:
@@ -162,7 +193,7 @@ class PaperEstimator(TangentEstimator):
         u = (s - centre) / scale
         self._u_max = float(u.max()) + 0.25
         columns = [u * u, u, np.ones_like(u)][2 - degree :]
-        coef, *_ = np.linalg.lstsq(np.column_stack(columns), th, rcond=None)
+        coef = _lstsq(np.column_stack(columns), th)
         a, b, c = ([0.0] * (2 - degree) + [float(v) for v in coef])
         self._coef = (a, b, c, centre, scale)
 
@@ -285,9 +316,18 @@ class LocalFit:
         n = self._len
         if n == 0:
             return self._xy[:0]
-        d2 = ((self._xy[:n] - self._xy[n - 1]) ** 2).sum(axis=1)
-        far = np.flatnonzero(d2 > self.window_mm**2)
-        first = int(far[-1]) + 1 if far.size else 0
+        newest, limit = self._xy[n - 1], self.window_mm**2
+        # look back from the newest bins first: the window is usually a few dozen bins of hundreds
+        span, first = _WINDOW_LOOKBACK, 0
+        while True:
+            lo = max(0, n - span)
+            far = np.flatnonzero(((self._xy[lo:n] - newest) ** 2).sum(axis=1) > limit)
+            if far.size:
+                first = lo + int(far[-1]) + 1
+                break
+            if lo == 0:
+                break
+            span *= 4
         if self._n:
             self._xy[n] = (self._sx / self._n, self._sy / self._n)
             n += 1
@@ -319,7 +359,7 @@ class LocalFit:
         # Fewer than five bins (a short stretch in contact): a straight line, no curvature.
         if n < 5:
             a_ = a_[:, 1:]
-        coef = np.linalg.solve(a_.T @ a_, a_.T @ (w * weight))
+        coef = _solve(a_.T @ a_, a_.T @ (w * weight))
         a, b = (float(coef[0]), float(coef[1])) if n >= 5 else (0.0, float(coef[0]))
         slope = float(b)
         kappa = 2.0 * float(a) * k / (1.0 + slope * slope) ** 1.5
