@@ -90,8 +90,8 @@ class SerialLineClient(Generic[ReadingT]):
         self._latest: ReadingT | None = None
         self._frame_event = asyncio.Event()
         self._lock = asyncio.Lock()
-        self._reply: asyncio.Future[_Reply] | None = None
-        self._before_reply: ReadingT | None = None  # the last frame on the line before the last reply
+        # the waiting command's reply, with the last frame that came before it on the line
+        self._reply: asyncio.Future[tuple[_Reply, ReadingT | None]] | None = None
         # After a command timed out its reply may still come: until this loop time (None: no reply
         # is owed) the next command waits for it, so it cannot answer the next command.
         self._stale_deadline: float | None = None
@@ -218,13 +218,13 @@ class SerialLineClient(Generic[ReadingT]):
             await self._let_stale_reply_pass()
             self._raise_if_down()
             assert self._writer is not None
-            reply_future: asyncio.Future[_Reply] = asyncio.get_running_loop().create_future()
+            reply_future: asyncio.Future[tuple[_Reply, ReadingT | None]] = asyncio.get_running_loop().create_future()
             self._reply = reply_future
             try:
                 async with asyncio.timeout(self.reply_timeout_s):
                     self._writer.write(line)
                     await self._writer.drain()
-                    reply = await reply_future
+                    reply, before = await reply_future
             except TimeoutError:
                 self._owe_stale_reply()
                 raise DeviceTimeout(
@@ -239,7 +239,7 @@ class SerialLineClient(Generic[ReadingT]):
                 self._reply = None
         if not reply.ok:
             raise self.refused_error(f"{self.refuser} refused {what}: {reply.text or 'no reason given'}")
-        return self._before_reply
+        return before
 
     def _owe_stale_reply(self) -> None:
         """The command went out but its reply did not come (yet): the line is out of step."""
@@ -279,8 +279,7 @@ class SerialLineClient(Generic[ReadingT]):
                 self._latest = reading
                 got_frame = True
             elif self._reply is not None and not self._reply.done():
-                self._before_reply = self._latest
-                self._reply.set_result(item)
+                self._reply.set_result((item, self._latest))
             else:  # a reply nobody waits for (a late one after a timeout) is dropped
                 self._stale_arrived.set()
         if got_frame:

@@ -287,8 +287,7 @@ class JawProcedure:
                 # pressed so hard that S1 saturates (a late stop on a busy host): its reading says nothing
                 # of how deep, so step out by half a back-off at a time until it reads again
                 trace.append(f"{v1:.2f} V saturated")
-                self._depth_cmd_mm -= 0.5 * m.backoff_mm
-                yield from self.translate(0.0, -0.5 * m.backoff_mm)
+                yield from self._press(-0.5 * m.backoff_mm)
                 continue
             if v1 > self.defaults_v[0] - 0.5 * m.contact_drop_v:
                 # contact lost: find it again from a known gap, slower each time, so that a late stop
@@ -304,10 +303,14 @@ class JawProcedure:
                 return frames
             step = max(-m.max_servo_step_mm, min(m.max_servo_step_mm, error / self.slope_v_per_mm))
             trace.append(f"{v1:.3f} V gain {self.slope_v_per_mm:.2f} V/mm step {step:+.3f} mm")
-            self._depth_cmd_mm += step
-            yield from self.translate(0.0, step)
+            yield from self._press(step)
         raise ProcedureError(f"S1 could not be held at {m.hold_v:.2f} V in {m.max_servo_iterations} corrections; "
                              f"the last ones saw: {'; '.join(trace[-6:])}")
+
+    def _press(self, depth_mm: float) -> ProcGen[WristSample]:
+        """Move `depth_mm` along the normal in this contact (> 0: into the part), keeping count of the depth."""
+        self._depth_cmd_mm += depth_mm
+        return (yield from self.translate(0.0, depth_mm))
 
     def _record_slope(self, v1: float) -> None:
         """S1 against the commanded depth in this contact: its slope is the servo's gain."""
