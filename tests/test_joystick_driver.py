@@ -162,49 +162,50 @@ def read_waiting(fd: int) -> bytes:
         data += chunk
 
 
-@pytest.mark.asyncio
-async def test_a_reply_the_host_has_not_read_is_never_flushed_with_the_backlog(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Linux's pty shows at most 4095 unread bytes (FIONREAD), under the 4 KB limit: a lower limit
-    # makes the sensor reach its backlog flush here.
+@contextlib.asynccontextmanager
+async def backlogged_sensor(monkeypatch: pytest.MonkeyPatch) -> AsyncIterator[tuple[SimCell, int]]:
+    """A cell streaming 1000 frames per wall second and its sensor's pty opened raw (non-blocking,
+    emptied), with a backlog limit the test reaches: Linux's pty shows at most 4095 unread bytes
+    (FIONREAD), under the 4 KB default."""
     monkeypatch.setattr(serial_server, "BACKLOG_LIMIT_BYTES", 1024)
-    async with SimCell(part=CIRCLE, time_scale=10.0, adept_port=0) as cell:  # 1000 frames per wall second
+    async with SimCell(part=CIRCLE, time_scale=10.0, adept_port=0) as cell:
         fd = os.open(cell.serial_url, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
             termios.tcflush(fd, termios.TCIFLUSH)
-            os.write(fd, b"TARE\r\n")  # free air: OK
-            async with asyncio.timeout(2.0):
-                while cell.sensor.commands < 1:
-                    await asyncio.sleep(0.002)
-            await asyncio.sleep(0.3)  # ~300 frames come behind the reply, and nobody reads
-            assert read_waiting(fd).count(b"OK\r\n") == 1  # the reply waited, the frames were dropped
-            assert cell.sensor.frames_dropped > 0
-            flushes = cell.sensor.backlog_flushes
-            await asyncio.sleep(0.3)  # the reply is read: an unread backlog is flushed again
-            assert cell.sensor.backlog_flushes > flushes
+            yield cell, fd
         finally:
             os.close(fd)
+
+
+@pytest.mark.asyncio
+async def test_a_reply_the_host_has_not_read_is_never_flushed_with_the_backlog(monkeypatch: pytest.MonkeyPatch) -> None:
+    async with backlogged_sensor(monkeypatch) as (cell, fd):
+        os.write(fd, b"TARE\r\n")  # free air: OK
+        async with asyncio.timeout(2.0):
+            while cell.sensor.commands < 1:
+                await asyncio.sleep(0.002)
+        await asyncio.sleep(0.3)  # ~300 frames come behind the reply, and nobody reads
+        assert read_waiting(fd).count(b"OK\r\n") == 1  # the reply waited, the frames were dropped
+        assert cell.sensor.frames_dropped > 0
+        flushes = cell.sensor.backlog_flushes
+        await asyncio.sleep(0.3)  # the reply is read: an unread backlog is flushed again
+        assert cell.sensor.backlog_flushes > flushes
 
 
 @pytest.mark.asyncio
 async def test_a_backlog_is_not_flushed_under_a_host_that_is_reading(monkeypatch: pytest.MonkeyPatch) -> None:
     # A flush between the host's poll and its read would make the read find nothing, which pyserial
     # reports as a vanished device: while the host reads (slowly), new frames are dropped instead.
-    monkeypatch.setattr(serial_server, "BACKLOG_LIMIT_BYTES", 1024)
-    async with SimCell(part=CIRCLE, time_scale=10.0, adept_port=0) as cell:  # 1000 frames per wall second
-        fd = os.open(cell.serial_url, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        try:
-            termios.tcflush(fd, termios.TCIFLUSH)
-            flushes = cell.sensor.backlog_flushes
-            for _ in range(25):  # a slow reader: 100 bytes every 20 ms, less than 20 ms of frames (~280)
-                await asyncio.sleep(0.02)
-                with contextlib.suppress(BlockingIOError):
-                    os.read(fd, 100)
-            assert cell.sensor.backlog_flushes == flushes
-            assert cell.sensor.frames_dropped > 0
-            await asyncio.sleep(0.1 + 2 * serial_server.READER_IDLE_S)  # nobody reads: now it is flushed
-            assert cell.sensor.backlog_flushes > flushes
-        finally:
-            os.close(fd)
+    async with backlogged_sensor(monkeypatch) as (cell, fd):
+        flushes = cell.sensor.backlog_flushes
+        for _ in range(25):  # a slow reader: 100 bytes every 20 ms, less than 20 ms of frames (~280)
+            await asyncio.sleep(0.02)
+            with contextlib.suppress(BlockingIOError):
+                os.read(fd, 100)
+        assert cell.sensor.backlog_flushes == flushes
+        assert cell.sensor.frames_dropped > 0
+        await asyncio.sleep(0.1 + 2 * serial_server.READER_IDLE_S)  # nobody reads: now it is flushed
+        assert cell.sensor.backlog_flushes > flushes
 
 
 @pytest.mark.asyncio
