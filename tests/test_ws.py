@@ -202,5 +202,11 @@ async def test_events_stream_status_and_run_changes(tmp_path: Path) -> None:
     runs = [m for m in seen if m["type"] == "run"]
     assert runs[0]["run"]["id"] == run["id"] and runs[0]["run"]["state"] == "running"
     assert runs[-1]["run"]["state"] in ("completed", "failed")
-    busy = [m for m in seen if m["type"] == "status" and m["holder"] == "run"]
-    assert busy and busy[0]["active_run"]["id"] == run["id"]
+    statuses = [m for m in seen if m["type"] == "status"]
+    with_run = [m for m in statuses if m["active_run"] is not None]
+    assert with_run and all(m["active_run"]["id"] == run["id"] and m["holder"] == "run" for m in with_run)
+    # The lease is taken before the run is stored, so a status from that window (still queued when the POST
+    # returns) may hold the robot with no run yet; once the run is there, every status shows it until it ends.
+    first_with_run = statuses.index(with_run[0])
+    assert statuses[first_with_run:] == with_run
+    assert all(m["holder"] in (None, "run") for m in statuses[:first_with_run])
