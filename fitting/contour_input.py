@@ -15,8 +15,12 @@ from fitting.polyline import block_means, project_onto_closed_polyline, signed_a
 
 Array = NDArray[np.float64]
 
-# The ends of a closed contour may be this far apart, as a fraction of its length (or ten spacings).
+# The ends of a closed contour may be this far apart, as a fraction of its length, or this many median
+# spacings for a sparse one. Once the closing overlap is trimmed a closed trace ends within about one
+# spacing of its start; ten spacings let a short, sparse, wiggly open arc (a run stopped early on a loaded
+# host: 26 points over 4.9 mm of path, ends 0.87 mm apart) pass as closed.
 MAX_GAP_FRACTION = 0.03
+MAX_GAP_SPACINGS = 3.0
 # The closing point is looked for in this last fraction of the contour's length.
 TAIL_FRACTION = 0.1
 _WINDOW_PROBES = 2048
@@ -46,7 +50,7 @@ def closed_contour(points_mm: ArrayLike, *, min_points: int, what: str = "contou
     """The contour's distinct points going once around, the closing point not repeated.
 
     Raises ContourError if there are fewer than `min_points` distinct points, if the ends are further
-    apart than MAX_GAP_FRACTION of the length (and ten median spacings), or if it encloses no area.
+    apart than MAX_GAP_FRACTION of the length (and MAX_GAP_SPACINGS median spacings), or if it encloses no area.
     """
     pts = as_points(points_mm, what=f"the {what}'s points")
     if len(pts) < 3:
@@ -62,7 +66,7 @@ def closed_contour(points_mm: ArrayLike, *, min_points: int, what: str = "contou
         raise ContourError(f"the {what} has {len(pts)} distinct point(s); at least {min_points} are needed")
     length = float(step.sum())
     gap = float(np.hypot(*(pts[-1] - pts[0])))
-    allowed = max(MAX_GAP_FRACTION * length, 10.0 * float(np.median(step)))
+    allowed = max(MAX_GAP_FRACTION * length, MAX_GAP_SPACINGS * float(np.median(step)))
     if gap > allowed:
         raise ContourError(
             f"the {what} is not closed: its ends are {gap:.2f} mm apart, more than the {allowed:.2f} mm allowed "

@@ -71,7 +71,7 @@ async def test_bad_fit_requests(tmp_path: Path) -> None:
         assert (await client.post("/api/runs/7/fits", json={"method": "3l", "degree": 4})).status_code == 404
         assert (await client.get("/api/fits/7")).status_code == 404
         run = (await client.post("/api/runs", json={"shape": "circle", "speed_mm_s": 5.0})).json()
-        await wait_for_points(client, run["id"], 20)
+        await wait_for_points(client, run["id"], 60)  # a few mm of arc: clearly open, however sparse
         busy = await client.post(f"/api/runs/{run['id']}/fits", json={"method": "3l", "degree": 4})
         assert busy.status_code == 409 and "still running" in busy.json()["detail"]
         for body, field in (({"method": "5l", "degree": 4}, "method"), ({"method": "3l", "degree": 11}, "degree"),

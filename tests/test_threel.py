@@ -9,7 +9,7 @@ import pytest
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from fitting import implicit, monomials, threel
-from fitting.contour_input import ContourError
+from fitting.contour_input import ContourError, closed_contour
 from fitting.curves import CircleCurve, EllipseCurve, FilletPolygonCurve
 from fitting.implicit import FitError, ImplicitFit, fit_implicit
 from fitting.library import get_builtin
@@ -212,3 +212,22 @@ def test_a_fit_in_a_worker_thread_is_limited_and_leaves_the_setting_to_others(mo
     assert seen == [{1}]
     with threadpool_limits(limits=2, user_api="blas"):  # the worker did not keep control of the setting
         assert blas_threads() == {2}
+
+
+def test_a_short_wiggly_open_arc_is_not_taken_for_closed() -> None:
+    # What a run stopped early on a loaded host leaves: 26 points, sparse and wiggly, 4.6 mm of path whose
+    # ends are 0.9 mm apart. Ten median spacings (1.8 mm) once let it pass as closed and be fitted.
+    i = np.arange(26)
+    arc = np.column_stack([30.0 * np.cos(i * 0.0012), 30.0 * np.sin(i * 0.0012)])
+    normal = arc / 30.0
+    pts = arc + normal * np.where(i % 2 == 0, 0.09, -0.09)[:, None]
+    with pytest.raises(ContourError, match="not closed"):
+        closed_contour(pts, min_points=3)
+    with pytest.raises(ContourError, match="not closed"):
+        fit_implicit(pts, method="3l", degree=2)
+
+
+def test_a_sparse_closed_trace_still_closes() -> None:
+    s = np.linspace(0.0, CIRCLE.perimeter_mm, 40, endpoint=False)  # one spacing = 2.5 % of the length
+    pts = CIRCLE.point(s) + np.random.default_rng(3).normal(0.0, 0.02, (40, 2))
+    assert len(closed_contour(pts, min_points=3)) == 40
