@@ -205,9 +205,9 @@ async def test_hello_where_and_state_on_the_sim(cell: SimCell, robot: AdeptClien
 
 @pytest.mark.asyncio
 async def test_move_runs_on_after_ok_and_arrives(cell: SimCell, robot: AdeptClient) -> None:
-    await robot.move(340.0, -90.0, 100.0, 15.0, 200.0)
+    await robot.move(340.0, -90.0, 100.0, 15.0, 50.0)  # about 1 s of robot time: a host stall cannot hide it
     assert (await robot.status()).state == "MOVING"  # OK came at once; the motion runs on
-    for _ in range(100):
+    for _ in range(500):
         if (await robot.status()).state == "IDLE":
             break
         await asyncio.sleep(0.01)
@@ -220,9 +220,11 @@ async def test_move_runs_on_after_ok_and_arrives(cell: SimCell, robot: AdeptClie
 async def test_vel_is_held_and_the_watchdog_stops_it(cell: SimCell, robot: AdeptClient) -> None:
     await robot.vel(20.0, 0.0)
     async with asyncio.timeout(2.0):
-        while (await robot.status()) != RobotStatus("MOVING", "velocity") or cell.world.robot.vx != 20.0:
+        while True:
+            t_last_command = cell.clock.now()  # before the STATE goes out: the watchdog counts from after it
+            if (await robot.status()) == RobotStatus("MOVING", "velocity") and cell.world.robot.vx == 20.0:
+                break
             await asyncio.sleep(0.002)  # each STATE feeds the watchdog
-    t_last_command = cell.clock.now()
     await eventually(lambda: cell.world.robot.vx == 0.0)
     assert cell.clock.now() - t_last_command >= 0.25
     assert await robot.status() == RobotStatus("IDLE", "watchdog: no command for 250 ms")

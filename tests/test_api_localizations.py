@@ -17,19 +17,13 @@ from websockets.asyncio.client import connect
 from fitting.library import get_builtin
 from fitting.segments import curve_boundary, total_curvature_between
 from tests.loc_api_support import (
-    LOC_TIME_SCALE,
+    loc_settings,
     robot_at_rest,
     upload_calibration,
     wait_done,
     wait_rolls,
 )
 from tests.svc_support import api_client, fast_settings, live_server, stored_run
-
-
-def _settings(tmp_path: Path, **kw: Any) -> Any:
-    # a jaw procedure makes three round trips per wrist output: on a loaded CI machine one can take a while
-    kw.setdefault("device_timeout_s", 3.0)
-    return fast_settings(tmp_path, time_scale=LOC_TIME_SCALE, **kw)
 
 
 # -- the matching alone ---------------------------------------------------------------------------------
@@ -76,7 +70,7 @@ async def test_segments_refuses_bad_lengths_and_unknown_shapes(tmp_path: Path) -
 # -- bad input: a clear error, and nothing moves ------------------------------------------------------------
 @pytest.mark.asyncio
 async def test_bad_localization_requests_are_refused_and_nothing_moves(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         before = await robot_at_rest(client)
         pose0 = (before.x, before.y, before.yaw_deg)
         r = await client.post("/api/localizations", json={"shape": "bean"})
@@ -106,7 +100,7 @@ async def test_bad_localization_requests_are_refused_and_nothing_moves(tmp_path:
 
 @pytest.mark.asyncio
 async def test_localizing_the_contour_of_an_unfinished_run_is_refused(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         await upload_calibration(client)
         storage = client.services.storage  # type: ignore[attr-defined]
         run_id = await storage.create_run(shape="bean", part={}, params={}, simulated=True, calibration_id=None)
@@ -128,7 +122,7 @@ async def _stream(host: str, loc_id: int) -> list[dict[str, Any]]:
 
 @pytest.mark.asyncio
 async def test_a_localization_finds_the_part_streams_its_rolls_and_is_stored(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
+    settings = loc_settings(tmp_path)
     async with live_server(settings) as host:
         import httpx
 
@@ -186,7 +180,7 @@ async def test_a_traced_runs_contour_is_a_known_part(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     traced = outline + rng.normal(0.0, 0.03, outline.shape)  # a trace within the tracker's 0.1 mm
     run_id = await stored_run(tmp_path / "touchtrace.sqlite3", "wooden-b", traced)
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         await upload_calibration(client)
         r = await client.post("/api/localizations", json={"run_id": run_id, "placement_seed": 11})
         assert r.status_code == 201, r.text
@@ -199,7 +193,7 @@ async def test_a_traced_runs_contour_is_a_known_part(tmp_path: Path) -> None:
 # -- stop, faults, shutdown ------------------------------------------------------------------------------------
 @pytest.mark.asyncio
 async def test_stop_halts_the_robot_and_keeps_the_rolls(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         await upload_calibration(client)
         loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 1})).json()
         await wait_rolls(client, loc["id"], 1)
@@ -218,7 +212,7 @@ async def test_stop_halts_the_robot_and_keeps_the_rolls(tmp_path: Path) -> None:
 
 @pytest.mark.asyncio
 async def test_a_silent_wrist_daq_fails_the_localization_and_stops_the_robot(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path, device_timeout_s=0.5)) as client:
+    async with api_client(loc_settings(tmp_path, device_timeout_s=0.5)) as client:
         await upload_calibration(client)
         loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 2})).json()
         live = await wait_rolls(client, loc["id"], 1)
@@ -234,7 +228,7 @@ async def test_a_silent_wrist_daq_fails_the_localization_and_stops_the_robot(tmp
 
 @pytest.mark.asyncio
 async def test_shutdown_during_a_localization_marks_it_interrupted(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
+    settings = loc_settings(tmp_path)
     async with api_client(settings) as client:
         await upload_calibration(client)
         loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 4})).json()
@@ -247,7 +241,7 @@ async def test_shutdown_during_a_localization_marks_it_interrupted(tmp_path: Pat
 
 @pytest.mark.asyncio
 async def test_the_seed_method_runs_through_the_service_with_its_two_rolls(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         await upload_calibration(client)
         r = await client.post("/api/localizations", json={"shape": "wooden-b", "method": "seed", "placement_seed": 3})
         assert r.status_code == 201, r.text

@@ -14,6 +14,7 @@ import pytest
 
 from fitting.library import get_builtin
 from tests.conftest import require_or_skip
+from tests.loc_api_support import loc_settings
 from tests.svc_support import fast_settings, live_server, stored_run
 from tracking.contour_csv import CONTOUR_CSV_HEADER
 
@@ -72,7 +73,7 @@ async def test_lab_pc_scripts(tmp_path: Path) -> None:
 @pytest.mark.asyncio
 async def test_lab_pc_scripts_for_the_jaw(tmp_path: Path) -> None:
     require_or_skip(shutil.which("curl") is not None, "curl")
-    settings = fast_settings(tmp_path, time_scale=20.0)
+    settings = loc_settings(tmp_path)
     async with live_server(settings) as host:
         code, out, err = await _script(host, "localize.sh", "bean", cwd=tmp_path)
         assert code == 1 and "HTTP 409" in err and "not calibrated" in err

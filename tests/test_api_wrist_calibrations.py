@@ -5,21 +5,16 @@ before anything moves; stop; one procedure holds the robot."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from tests.loc_api_support import LOC_TIME_SCALE, calibration_json, robot_at_rest, upload_calibration, wait_done
-from tests.svc_support import api_client, fast_settings
-
-
-def _settings(tmp_path: Path) -> Any:
-    return fast_settings(tmp_path, time_scale=LOC_TIME_SCALE)
+from tests.loc_api_support import calibration_json, loc_settings, robot_at_rest, upload_calibration, wait_done
+from tests.svc_support import api_client
 
 
 @pytest.mark.asyncio
 async def test_a_measured_wrist_calibration_passes_its_verification_and_is_used(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         health = (await client.get("/api/health")).json()
         assert health["devices"]["wrist"]["connected"] is True
         r = await client.post("/api/calibrations/wrist", json={})
@@ -48,7 +43,7 @@ async def test_a_measured_wrist_calibration_passes_its_verification_and_is_used(
 
 @pytest.mark.asyncio
 async def test_bad_wrist_calibration_requests_are_refused_and_nothing_moves(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         before = await robot_at_rest(client)
         pose0 = (before.x, before.y, before.yaw_deg)
         broken = {**calibration_json(), "ratios": [0.1, 0.2]}
@@ -75,7 +70,7 @@ async def test_bad_wrist_calibration_requests_are_refused_and_nothing_moves(tmp_
 
 @pytest.mark.asyncio
 async def test_an_uploaded_calibration_survives_a_restart(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
+    settings = loc_settings(tmp_path)
     async with api_client(settings) as client:
         cal_id = await upload_calibration(client)
     async with api_client(settings) as client:
@@ -89,7 +84,7 @@ async def test_an_uploaded_calibration_survives_a_restart(tmp_path: Path) -> Non
 
 @pytest.mark.asyncio
 async def test_stopping_a_wrist_calibration_halts_the_robot_and_removes_the_fixture(tmp_path: Path) -> None:
-    async with api_client(_settings(tmp_path)) as client:
+    async with api_client(loc_settings(tmp_path)) as client:
         cal = (await client.post("/api/calibrations/wrist", json={})).json()
         r = await client.post(f"/api/calibrations/wrist/{cal['id']}/stop")
         assert r.status_code == 200

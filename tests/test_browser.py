@@ -62,9 +62,10 @@ async def test_dashboard_runs_draws_stops_and_lists(tmp_path: Path) -> None:
                         " stream: window.touchtrace.state.streamStatus, id: window.touchtrace.state.runId})"
                     )
                     raise AssertionError(f"no points drawn: {seen}, page errors {errors}") from None
-                await page.wait_for_timeout(200)  # one animation frame at least
-                assert await page.evaluate(COUNT_BLUE) > blue_before + 50  # the contour is on the canvas
-                assert int(await page.text_content("#c-points") or "0") > 100
+                # drawing is throttled to 20 Hz: wait for the frame that shows them
+                await page.wait_for_function(f"() => ({COUNT_BLUE})() > {blue_before + 50}", timeout=10_000)
+                await page.wait_for_function(
+                    "() => Number(document.getElementById('c-points').textContent) > 100", timeout=10_000)
 
                 # the stream drops (here: the server gives up on the client): the page reconnects and
                 # its new snapshot carries on from everything so far
@@ -86,13 +87,14 @@ async def test_dashboard_runs_draws_stops_and_lists(tmp_path: Path) -> None:
                 cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
                 scale0 = await page.evaluate("() => window.touchtrace.view.scale")
                 await page.mouse.move(cx, cy)
-                await page.mouse.wheel(0, -400)
-                assert await page.evaluate("() => window.touchtrace.view.scale") > scale0 * 1.5
+                await page.mouse.wheel(0, -400)  # the wheel event is dispatched without waiting for it
+                await page.wait_for_function(f"() => window.touchtrace.view.scale > {scale0 * 1.5}", timeout=5_000)
                 x0 = await page.evaluate("() => window.touchtrace.view.cx")
                 await page.mouse.down()
                 await page.mouse.move(cx + 100, cy, steps=5)
                 await page.mouse.up()
-                assert await page.evaluate("() => window.touchtrace.view.cx") < x0  # dragged right: view moves left
+                # dragged right: the view moves left
+                await page.wait_for_function(f"() => window.touchtrace.view.cx < {x0}", timeout=5_000)
                 await page.click("#stop")
                 await expect(page.locator("#run-state")).to_have_text("stopped", timeout=15_000)
                 await page.click("#tabs button:has-text('History')")

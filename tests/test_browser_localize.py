@@ -5,6 +5,7 @@ resumed without loss, its end in the history, the matching alone, and the Calibr
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -41,8 +42,8 @@ LOC = "window.touchtrace.loc"
 @pytest.mark.asyncio
 async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Path) -> None:
     require_or_skip(shutil.which("chromium") is not None, "chromium")
+    from playwright.async_api import Route, async_playwright, expect
     from playwright.async_api import TimeoutError as PageTimeout
-    from playwright.async_api import async_playwright, expect
 
     # Chromium shares the two cores with the simulated cell and the service: a longer device timeout
     # than the lab's 1 s, so a busy machine does not fail the procedure with a late reply
@@ -105,18 +106,18 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                         f"() => ({{rolls: {LOC}.rolls.length, drawn: {LOC}.candidatesDrawn,"
                         f" stream: {LOC}.streamStatus, events: {LOC}.events.length}})")
                     raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}") from None
+                # the server drops the stream at once (one roll is never enough here, but the next one
+                # takes only a second or so): the page reconnects and its new snapshot carries on
+                channel = await host.services.localizations.channel(loc_id)
+                assert channel.end_message is None and channel.subscribers
+                for sub in list(channel.subscribers):
+                    sub.drop("dropped by the test")
+                await page.wait_for_function(f"() => {LOC}.reconnects >= 1", timeout=10_000)
                 await page.wait_for_timeout(200)  # one frame at least
                 assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *ORANGE]) > orange0 + 50
                 assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *BLUE]) > 50
                 assert await page.locator("#loc-candidates tbody tr").count() >= 1
                 await expect(page.locator("#loc-candidates tbody tr.chosen")).to_have_count(1)
-
-                # the server drops the stream: the page reconnects and its new snapshot carries on
-                channel = await host.services.localizations.channel(loc_id)
-                assert channel.end_message is None and channel.subscribers  # one roll is never enough here
-                for sub in list(channel.subscribers):
-                    sub.drop("dropped by the test")
-                await page.wait_for_function(f"() => {LOC}.reconnects >= 1", timeout=10_000)
 
                 # the end: drawn as Figure 9, in the history with its state and the simulation's truth
                 await page.wait_for_function(f"() => {LOC}.ended", timeout=60_000)
@@ -157,7 +158,16 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                 await expect(page.locator("#match-message")).to_contain_text("422")
                 await expect(page.locator("#match-message")).to_have_class("message error")
                 # last, the Calibrate button: a measured calibration and its progress over /api/events,
-                # stopped after a while to keep the test short
+                # stopped after a while to keep the test short. Its request is lengthened (10x the outputs
+                # per point, a minute of wall time) so that it is still running when the busy check below
+                # comes, however slow the browser is.
+                async def longer(route: Route) -> None:
+                    if route.request.method == "POST":
+                        await route.continue_(post_data=json.dumps({"outputs_per_point": 900}))
+                    else:
+                        await route.continue_()
+
+                await page.route("**/api/calibrations/wrist", longer)
                 await page.click("#wrist-calibrate")
                 await expect(page.locator("#wrist-progress")).to_be_visible(timeout=10_000)
                 await expect(page.locator("#wrist-calibrate")).to_be_disabled()
@@ -174,7 +184,9 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                 assert body["run_id"] == run_id and "shape" not in body
                 await expect(msg).to_contain_text("409", timeout=10_000)
                 await expect(msg).to_contain_text("busy")
-                cal_id = (await rest.get("/api/calibrations/wrist")).json()[0]["id"]
+                measuring = (await rest.get("/api/calibrations/wrist")).json()[0]
+                assert measuring["state"] == "running" and measuring["params"]["outputs_per_point"] == 900
+                cal_id = measuring["id"]
                 r = await rest.post(f"/api/calibrations/wrist/{cal_id}/stop")
                 assert r.status_code == 200, r.text
                 await expect(page.locator("#wrist-message")).to_contain_text(f"#{cal_id} stopped", timeout=10_000)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import socket
@@ -70,13 +71,18 @@ async def test_sigkill_mid_run_keeps_every_point_written_before_it(tmp_path: Pat
             run = (await client.post("/api/runs", json={"shape": "wooden-a", "speed_mm_s": 3.0})).json()
             assert run["state"] == "running"
             async with connect(f"ws://127.0.0.1:{port}/api/runs/{run['id']}/stream", max_size=None) as ws:
-                while len(received) < 400:
+                # 400 points, then 1.5 s more: by count alone a stalled reader could get them all within the
+                # last 0.5 s before the kill, leaving no point old enough to check
+                t_enough = math.inf
+                while time.monotonic() < t_enough + 1.5:
                     msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
                     now = time.monotonic()
                     if msg["type"] == "snapshot":
                         received += [(now, p) for p in msg["points"]]
                     elif msg["type"] == "point":
                         received.append((now, msg))
+                    if len(received) >= 400 and t_enough == math.inf:
+                        t_enough = now
                 status = (await client.get(f"/api/runs/{run['id']}")).json()
                 committed_before = (await client.get(f"/api/runs/{run['id']}/points")).json()
                 assert status["state"] == "running"

@@ -4,7 +4,11 @@ after a restart the localization is `interrupted` and the rolls stored before th
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import json
 import signal
+import sqlite3
+import time
 from pathlib import Path
 
 import httpx
@@ -27,7 +31,7 @@ async def test_sigkill_mid_localization_keeps_the_rolls_stored_before_it(tmp_pat
             loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 7})).json()
             live = await wait_rolls(client, loc["id"], 1, timeout_s=90)
             assert live["state"] == "running", live["reason"]
-            await asyncio.sleep(0.5)  # the record is rewritten within 0.1 s of a roll
+            await _wait_rolls_committed(db, loc["id"], len(live["rolls"]))  # rewritten within 0.1 s + a commit
             proc.send_signal(signal.SIGKILL)
             proc.wait(10)
     finally:
@@ -49,3 +53,17 @@ async def test_sigkill_mid_localization_keeps_the_rolls_stored_before_it(tmp_pat
     assert len(after["rolls"]) >= 1
     assert after["rolls"][: len(live["rolls"])] == live["rolls"]
     assert [c["state"] for c in cal] == ["completed"]
+
+
+async def _wait_rolls_committed(db: Path, loc_id: int, n: int, timeout_s: float = 10.0) -> None:
+    """Wait until the database holds `n` rolls of the localization: read-only, beside the live service (WAL)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
+            row = con.execute("SELECT result_json FROM localizations WHERE id = ?", (loc_id,)).fetchone()
+        stored = len(json.loads(row[0]).get("rolls", [])) if row and row[0] else 0
+        if stored >= n:
+            return
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{stored} of {n} rolls committed after {timeout_s} s")
+        await asyncio.sleep(0.05)

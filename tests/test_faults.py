@@ -232,12 +232,14 @@ class SlowTareSensor:
 @pytest.mark.asyncio
 async def test_a_late_reply_does_not_answer_the_next_command() -> None:
     async with (
-        SlowTareSensor(tare_delay_s=0.3) as sensor,
-        JoystickClient(sensor.device_path, reply_timeout_s=0.2) as js,
+        SlowTareSensor(tare_delay_s=0.8) as sensor,
+        JoystickClient(sensor.device_path, reply_timeout_s=0.6) as js,
     ):
+        # TARE times out at 0.6 s; its ERR comes at 0.8 s, inside the grace window (one more timeout, to
+        # 1.2 s), with 0.4 s to spare for a loaded host's pty
         with pytest.raises(DeviceTimeout, match="no reply to TARE"):
             await js.tare()
-        await js.set_rate(50)  # its own OK, not the ERR that TARE got at 0.3 s
+        await js.set_rate(50)  # its own OK, not the ERR that TARE got at 0.8 s
         await js.set_rate(60)
         assert sensor.lines == [b"TARE", b"RATE 50", b"RATE 60"]
 

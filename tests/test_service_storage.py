@@ -73,7 +73,10 @@ async def test_batch_writer_commits_within_its_interval(tmp_path: Path) -> None:
             assert batcher.add("points", run_id, _point(i)) == i
         batcher.add("samples", run_id, (0.0, 7, 1.0, 2.0, None, None))
         assert batcher.stored(run_id, "points") == 0
-        await asyncio.sleep(0.3)
+        for _ in range(100):  # the writer's own loop commits them, with no flush() from here
+            if batcher.stored(run_id, "points") == 100:  # counted once the transaction has committed
+                break
+            await asyncio.sleep(0.05)
         assert batcher.pending_rows == 0
         assert batcher.stored(run_id, "points") == 100
         assert await store.count_rows("points", run_id) == 100

@@ -156,8 +156,10 @@ async def test_a_slow_client_skips_ahead_and_a_stalled_one_is_dropped_without_sl
         elif m["type"] == "point":
             assert m["seq"] == expected
             expected += 1
-    # nor did they hold up the robot's control loop
-    assert final["figures"]["control_period_ms_median"] < 2 * 1000 / (100 * settings.time_scale)
+    # nor did they hold up the robot's control loop: a client that blocked it would stretch its period to
+    # the 3 s send timeout. The bound is 3x the nominal 2 ms because the in-process simulator shares the
+    # service's event loop, so on a saturated 2-core host each frame waits for a few loop wake-ups.
+    assert final["figures"]["control_period_ms_median"] < 3 * 1000 / (100 * settings.time_scale)
 
 
 async def _stalled_client(host: str, path: str) -> socket.socket:
