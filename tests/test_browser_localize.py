@@ -113,9 +113,11 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                 for sub in list(channel.subscribers):
                     sub.drop("dropped by the test")
                 await page.wait_for_function(f"() => {LOC}.reconnects >= 1", timeout=10_000)
-                await page.wait_for_timeout(200)  # one frame at least
-                assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *ORANGE]) > orange0 + 50
-                assert await page.evaluate(COUNT_COLOUR, ["loc-canvas", *BLUE]) > 50
+                # drawing is throttled: poll the canvas for the rolls (orange) and the part (blue)
+                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
+                                             arg=["loc-canvas", *ORANGE, orange0 + 50], timeout=10_000)
+                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
+                                             arg=["loc-canvas", *BLUE, 50], timeout=10_000)
                 assert await page.locator("#loc-candidates tbody tr").count() >= 1
                 await expect(page.locator("#loc-candidates tbody tr.chosen")).to_have_count(1)
 
@@ -151,8 +153,8 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                 assert n >= 2
                 await expect(page.locator("#match-message")).to_contain_text(f"{n} segments")
                 assert await page.evaluate(f"() => {LOC}.matching.segments.length") == n
-                await page.wait_for_timeout(100)
-                assert await page.evaluate(COUNT_COLOUR, ["match-canvas", *ORANGE]) > orange0 + 50
+                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
+                                             arg=["match-canvas", *ORANGE, orange0 + 50], timeout=10_000)
                 await page.fill("#match-length", "0")
                 await page.click("#match-run")
                 await expect(page.locator("#match-message")).to_contain_text("422")
