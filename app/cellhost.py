@@ -273,5 +273,5 @@ class CellHost:
         }
         if self.cell is not None:
             r = self.cell.world.robot
-            out.update(x_mm=r.x, y_mm=r.y, yaw_deg=r.yaw_deg, robot_state=r.state.value)
+            out.update(x_mm=r.x_mm, y_mm=r.y_mm, yaw_deg=r.yaw_deg, robot_state=r.state.value)
         return out

@@ -128,7 +128,7 @@ async def record_joystick(path: Path) -> dict[str, Any]:
         def on_phase(name: str) -> None:
             if name == "contact":  # the stick's top 0.3 mm into the circle's bottom (centre 380, 0; r 45)
                 robot = cell.world.robot
-                robot.x, robot.y = 380.0, -45.0 - 2.5 + 0.3
+                robot.x_mm, robot.y_mm = 380.0, -45.0 - 2.5 + 0.3
 
         with capture_session(path) as capture:
             async with JoystickClient(cell.serial_url, queue_frames=JOYSTICK_QUEUE_FRAMES, capture=capture) as js:

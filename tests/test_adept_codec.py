@@ -178,7 +178,7 @@ def test_executor_answers_each_command_on_the_robot() -> None:
     assert server.execute(b"VEL 10 0 0\n") == b"OK\n"
     world.advance(0.1)
     assert server.execute(b"STATE\n") == b"OK MOVING velocity\n"
-    assert world.robot.vx == 10.0
+    assert world.robot.vx_mm_s == 10.0
     assert server.execute(b"STOP\n") == b"OK\n"
     world.advance(0.2)
     assert server.execute(b"STATE\n") == b"OK IDLE ready\n"
@@ -201,7 +201,7 @@ def test_executor_reports_the_watchdog_in_state() -> None:
     world, server = _executor()
     server.execute(b"VEL 20 0 0\n")
     world.advance(1.0)  # no command for 250 ms of world time
-    assert world.robot.vx == 0.0
+    assert world.robot.vx_mm_s == 0.0
     assert server.execute(b"STATE\n") == b"OK IDLE watchdog: no command for 250 ms\n"
 
 

@@ -222,10 +222,10 @@ async def test_vel_is_held_and_the_watchdog_stops_it(cell: SimCell, robot: Adept
     async with asyncio.timeout(2.0):
         while True:
             t_last_command = cell.clock.now()  # before the STATE goes out: the watchdog counts from after it
-            if (await robot.status()) == RobotStatus("MOVING", "velocity") and cell.world.robot.vx == 20.0:
+            if (await robot.status()) == RobotStatus("MOVING", "velocity") and cell.world.robot.vx_mm_s == 20.0:
                 break
             await asyncio.sleep(0.002)  # each STATE feeds the watchdog
-    await eventually(lambda: cell.world.robot.vx == 0.0)
+    await eventually(lambda: cell.world.robot.vx_mm_s == 0.0)
     assert cell.clock.now() - t_last_command >= 0.25
     assert await robot.status() == RobotStatus("IDLE", "watchdog: no command for 250 ms")
 
@@ -233,11 +233,11 @@ async def test_vel_is_held_and_the_watchdog_stops_it(cell: SimCell, robot: Adept
 @pytest.mark.asyncio
 async def test_stop_decelerates_to_rest(cell: SimCell, robot: AdeptClient) -> None:
     await robot.vel(0.0, 50.0)
-    await eventually(lambda: cell.world.robot.vy == 50.0)
+    await eventually(lambda: cell.world.robot.vy_mm_s == 50.0)
     await robot.stop()
     await eventually(lambda: cell.world.robot.state.value == "IDLE")
     assert await robot.status() == RobotStatus("IDLE", "ready")
-    assert cell.world.robot.vy == 0.0
+    assert cell.world.robot.vy_mm_s == 0.0
 
 
 @pytest.mark.asyncio
@@ -324,9 +324,9 @@ async def test_concurrent_requests_are_serialised_by_the_lock(cell: SimCell, rob
 async def test_client_leaving_mid_motion_stops_the_robot_and_the_server_serves_on(cell: SimCell) -> None:
     async with AdeptClient(*cell.adept_address) as first:
         await first.move(500.0, -110.0, 100.0, 0.0, 100.0)  # 2 s of motion
-        await eventually(lambda: cell.world.robot.x > 310.0)
+        await eventually(lambda: cell.world.robot.x_mm > 310.0)
     await eventually(lambda: cell.world.robot.state.value == "IDLE")  # the server saw the close
-    x_stopped = cell.world.robot.x
+    x_stopped = cell.world.robot.x_mm
     assert 310.0 < x_stopped < 450.0
     async with AdeptClient(*cell.adept_address) as second:
         assert (await second.status()).state == "IDLE"

@@ -72,7 +72,7 @@ async def test_segments_refuses_bad_lengths_and_unknown_shapes(tmp_path: Path) -
 async def test_bad_localization_requests_are_refused_and_nothing_moves(tmp_path: Path) -> None:
     async with api_client(loc_settings(tmp_path)) as client:
         before = await robot_at_rest(client)
-        pose0 = (before.x, before.y, before.yaw_deg)
+        pose0 = (before.x_mm, before.y_mm, before.yaw_deg)
         r = await client.post("/api/localizations", json={"shape": "bean"})
         assert r.status_code == 409 and "not calibrated" in r.json()["detail"]
         await upload_calibration(client)
@@ -94,7 +94,7 @@ async def test_bad_localization_requests_are_refused_and_nothing_moves(tmp_path:
             assert words in json.dumps(r.json()["detail"], ensure_ascii=False), (body, r.json())
         assert (await client.get("/api/localizations")).json() == []
         after = await robot_at_rest(client)
-        assert (after.x, after.y, after.yaw_deg) == pose0
+        assert (after.x_mm, after.y_mm, after.yaw_deg) == pose0
         assert client.services.lease.holder is None  # type: ignore[attr-defined]
 
 

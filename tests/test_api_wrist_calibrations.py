@@ -45,7 +45,7 @@ async def test_a_measured_wrist_calibration_passes_its_verification_and_is_used(
 async def test_bad_wrist_calibration_requests_are_refused_and_nothing_moves(tmp_path: Path) -> None:
     async with api_client(loc_settings(tmp_path)) as client:
         before = await robot_at_rest(client)
-        pose0 = (before.x, before.y, before.yaw_deg)
+        pose0 = (before.x_mm, before.y_mm, before.yaw_deg)
         broken = {**calibration_json(), "ratios": [0.1, 0.2]}
         cases = [
             ({"positions_mm": [-60, -30, 0, 30, 60]}, "±50 mm"),
@@ -65,7 +65,7 @@ async def test_bad_wrist_calibration_requests_are_refused_and_nothing_moves(tmp_
         assert (await client.get("/api/calibrations/wrist")).json() == []
         assert (await client.get("/api/calibrations/wrist/5")).status_code == 404
         after = await robot_at_rest(client)
-        assert (after.x, after.y, after.yaw_deg) == pose0
+        assert (after.x_mm, after.y_mm, after.yaw_deg) == pose0
 
 
 @pytest.mark.asyncio

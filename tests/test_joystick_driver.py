@@ -39,7 +39,7 @@ async def js(cell: SimCell) -> AsyncIterator[JoystickClient]:
 def touch_circle(cell: SimCell, penetration_mm: float) -> None:
     """Put the stick's top `penetration_mm` inside the tip-radius offset of the circle's bottom."""
     robot = cell.world.robot
-    robot.x, robot.y = 380.0, -45.0 - 2.5 + penetration_mm
+    robot.x_mm, robot.y_mm = 380.0, -45.0 - 2.5 + penetration_mm
 
 
 async def read_n(js: JoystickClient, n: int) -> list:

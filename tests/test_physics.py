@@ -33,7 +33,7 @@ def test_no_force_out_of_contact() -> None:
         x, y = top_at_penetration(-gap)
         assert js.contacts(CIRCLE, x, y, 3.0, -1.0) == []
     w = World(CellConfig(), get_builtin("circle"))
-    w.robot.x, w.robot.y = 380.0 + 45.0 + TIP + 0.01, 0.0  # a hair off the part
+    w.robot.x_mm, w.robot.y_mm = 380.0 + 45.0 + TIP + 0.01, 0.0  # a hair off the part
     assert w.true_force() == (0.0, 0.0)
     assert {(f.fx_g, f.fy_g) for f in (w.sample_joystick() for _ in range(200))} == {(0.0, 0.0)}
 
@@ -116,7 +116,7 @@ def test_the_stick_touches_two_places_in_a_narrow_concavity() -> None:
 def test_world_is_deterministic_per_seed() -> None:
     def trace(seed: int) -> list[tuple[float, float]]:
         w = World(CellConfig(seed=seed), get_builtin("circle"))
-        w.robot.x, w.robot.y = 380.0 + 45.0 + 2.3, 0.0
+        w.robot.x_mm, w.robot.y_mm = 380.0 + 45.0 + 2.3, 0.0
         out = []
         for i in range(50):
             w.advance((i + 1) * 0.01)

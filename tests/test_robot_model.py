@@ -16,7 +16,7 @@ def robot(**kw: object) -> RobotModel:
 
 
 def run(r: RobotModel, until_s: float, dt: float = 0.01, feed: bool = True) -> None:
-    t = r.t
+    t = r.t_s
     while t < until_s - 1e-12:
         t = min(t + dt, until_s)
         if feed:
@@ -26,17 +26,17 @@ def run(r: RobotModel, until_s: float, dt: float = 0.01, feed: bool = True) -> N
 
 def test_velocity_takes_effect_after_the_latency_and_ramps_at_the_limit() -> None:
     r = robot(latency_s=0.02, max_accel_mm_s2=2000.0)
-    x0 = r.x
+    x0 = r.x_mm
     r.touch()
     r.command_vel(100.0, 0.0, 0.0)
     run(r, 0.02)
-    assert r.x == pytest.approx(x0) and r.vx == 0.0  # nothing moves during the latency
+    assert r.x_mm == pytest.approx(x0) and r.vx_mm_s == 0.0  # nothing moves during the latency
     run(r, 0.045)
-    assert r.vx == pytest.approx(50.0)  # 25 ms of acceleration at 2000 mm/s^2
+    assert r.vx_mm_s == pytest.approx(50.0)  # 25 ms of acceleration at 2000 mm/s^2
     run(r, 0.2)
-    assert r.vx == pytest.approx(100.0)
+    assert r.vx_mm_s == pytest.approx(100.0)
     # exact kinematics: 50 ms ramp covers 2.5 mm, then 130 ms at 100 mm/s
-    assert r.x - x0 == pytest.approx(2.5 + 13.0, abs=1e-9)
+    assert r.x_mm - x0 == pytest.approx(2.5 + 13.0, abs=1e-9)
 
 
 def test_watchdog_stops_a_velocity_after_250_ms_without_commands() -> None:
@@ -44,9 +44,9 @@ def test_watchdog_stops_a_velocity_after_250_ms_without_commands() -> None:
     r.touch()
     r.command_vel(50.0, 0.0, 0.0)
     run(r, 0.2, feed=False)
-    assert r.vx == pytest.approx(50.0)
+    assert r.vx_mm_s == pytest.approx(50.0)
     run(r, 0.6, feed=False)
-    assert r.vx == 0.0 and r.state is RobotState.IDLE
+    assert r.vx_mm_s == 0.0 and r.state is RobotState.IDLE
     assert "watchdog" in r.fault
 
 
@@ -58,8 +58,8 @@ def test_move_reaches_the_target_and_respects_the_speed() -> None:
     while r.state is not RobotState.IDLE and t < 5:
         t += 0.01
         r.advance(t)
-        peak = max(peak, math.hypot(r.vx, r.vy))
-    assert (r.x, r.y, r.yaw_deg) == pytest.approx((350.0, -60.0, 30.0), abs=1e-6)
+        peak = max(peak, math.hypot(r.vx_mm_s, r.vy_mm_s))
+    assert (r.x_mm, r.y_mm, r.yaw_deg) == pytest.approx((350.0, -60.0, 30.0), abs=1e-6)
     assert peak <= 80.0 + 1e-9
 
 
@@ -69,10 +69,10 @@ def test_stop_decelerates_to_rest() -> None:
     r.command_vel(0.0, 100.0, 0.0)
     run(r, 0.3)
     r.command_stop()
-    y0 = r.y
+    y0 = r.y_mm
     run(r, 0.5)
-    assert r.vy == 0.0 and r.state is RobotState.IDLE
-    assert r.y - y0 == pytest.approx(100.0**2 / (2 * 1000.0), abs=1e-6)  # v^2 / 2a
+    assert r.vy_mm_s == 0.0 and r.state is RobotState.IDLE
+    assert r.y_mm - y0 == pytest.approx(100.0**2 / (2 * 1000.0), abs=1e-6)  # v^2 / 2a
 
 
 def test_estop_halts_at_once_and_blocks_motion_until_reset() -> None:
@@ -81,7 +81,7 @@ def test_estop_halts_at_once_and_blocks_motion_until_reset() -> None:
     r.command_vel(100.0, 0.0, 0.0)
     run(r, 0.2)
     r.command_estop()
-    assert r.state is RobotState.ESTOP and r.vx == 0.0
+    assert r.state is RobotState.ESTOP and r.vx_mm_s == 0.0
     with pytest.raises(RobotFault) as err:
         r.command_vel(1.0, 0.0, 0.0)
     assert err.value.code == ERR_ESTOP
@@ -104,38 +104,38 @@ def test_limits_are_refused_with_their_codes() -> None:
 
 def test_velocity_into_the_workspace_edge_halts_the_arm() -> None:
     r = robot(latency_s=0.0)
-    r.x, r.y = 170.0, 0.0
+    r.x_mm, r.y_mm = 170.0, 0.0
     r.touch()
     r.command_vel(-100.0, 0.0, 0.0)
     run(r, 0.5)
     assert r.state is RobotState.IDLE and r.fault == "workspace limit"
-    assert math.hypot(r.x, r.y) >= 160.0
+    assert math.hypot(r.x_mm, r.y_mm) >= 160.0
 
 
 def test_where_is_within_the_repeatability() -> None:
     r = robot(repeatability_mm=0.02)
     pts = np.array([r.measured()[:2] for _ in range(2000)])
-    err = np.hypot(pts[:, 0] - r.x, pts[:, 1] - r.y)
+    err = np.hypot(pts[:, 0] - r.x_mm, pts[:, 1] - r.y_mm)
     assert err.max() <= 0.02 + 1e-12
     assert err.max() > 0.01
 
 
 def _move_duration(r: RobotModel, dt: float = 0.001) -> float:
-    t0 = r.t
-    while r.state is not RobotState.IDLE and r.t - t0 < 10:
-        r.advance(r.t + dt)
-    return r.t - t0
+    t0 = r.t_s
+    while r.state is not RobotState.IDLE and r.t_s - t0 < 10:
+        r.advance(r.t_s + dt)
+    return r.t_s - t0
 
 
 @pytest.mark.parametrize(("dist", "speed"), [(100.0, 80.0), (2.0, 80.0)], ids=["trapezoid", "triangle"])
 def test_move_takes_the_analytic_trapezoid_time(dist: float, speed: float) -> None:
     a = 2000.0
     r = robot(latency_s=0.0, max_accel_mm_s2=a)
-    r.command_move(r.x + dist, r.y, 100.0, 0.0, speed)
+    r.command_move(r.x_mm + dist, r.y_mm, 100.0, 0.0, speed)
     v_peak = min(speed, math.sqrt(a * dist))
     expected = 2 * v_peak / a + max(dist - v_peak**2 / a, 0.0) / v_peak
     assert _move_duration(r) == pytest.approx(expected, abs=1.5e-3)
-    assert r.x == pytest.approx(300.0 + dist)
+    assert r.x_mm == pytest.approx(300.0 + dist)
 
 
 def test_a_move_while_moving_elsewhere_comes_to_rest_then_goes_straight() -> None:
@@ -145,11 +145,11 @@ def test_a_move_while_moving_elsewhere_comes_to_rest_then_goes_straight() -> Non
     run(r, 0.2)
     r.command_move(340.0, -120.0, 100.0, 0.0, 50.0)
     path = []
-    while r.state is not RobotState.IDLE and r.t < 5:
-        r.advance(r.t + 0.002)
-        path.append((r.x, r.y))
-        assert math.hypot(r.vx, r.vy) <= 100.0 + 1e-9
-    assert (r.x, r.y) == pytest.approx((340.0, -120.0), abs=1e-9)
+    while r.state is not RobotState.IDLE and r.t_s < 5:
+        r.advance(r.t_s + 0.002)
+        path.append((r.x_mm, r.y_mm))
+        assert math.hypot(r.vx_mm_s, r.vy_mm_s) <= 100.0 + 1e-9
+    assert (r.x_mm, r.y_mm) == pytest.approx((340.0, -120.0), abs=1e-9)
     rest = path[int(0.05 / 0.002) + 2]  # after braking from 100 mm/s at 2000 mm/s^2
     # the rest of the path is the straight line from where it stopped to the target
     for x, y in path[30:]:
@@ -159,6 +159,6 @@ def test_a_move_while_moving_elsewhere_comes_to_rest_then_goes_straight() -> Non
 
 def test_a_move_in_place_rotates_at_the_yaw_limit() -> None:
     r = robot(latency_s=0.0, max_yaw_rate_deg_s=90.0)
-    r.command_move(r.x, r.y, 100.0, 45.0, 10.0)
+    r.command_move(r.x_mm, r.y_mm, 100.0, 45.0, 10.0)
     assert _move_duration(r, 0.01) == pytest.approx(0.5, abs=0.011)
     assert r.yaw_deg == 45.0

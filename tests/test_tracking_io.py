@@ -45,7 +45,7 @@ async def test_short_real_time_run_traces_the_part() -> None:
         assert d.max() <= 0.1
         await asyncio.sleep(0.1)
         world = cell.world
-        assert np.hypot(world.robot.vx, world.robot.vy) == 0.0  # stopped on the way out
+        assert np.hypot(world.robot.vx_mm_s, world.robot.vy_mm_s) == 0.0  # stopped on the way out
 
 
 @pytest.mark.asyncio
@@ -66,7 +66,7 @@ async def test_stop_event_stops_the_run_and_keeps_the_points() -> None:
         assert result.state is RunState.STOPPED and "stopped by request" in result.reason
         assert len(result.points) >= 40 and result.points[:40] == seen[:40]
         await asyncio.sleep(0.1)
-        assert np.hypot(cell.world.robot.vx, cell.world.robot.vy) == 0.0
+        assert np.hypot(cell.world.robot.vx_mm_s, cell.world.robot.vy_mm_s) == 0.0
 
 
 @pytest.mark.asyncio
@@ -87,16 +87,16 @@ async def test_sensor_silence_fails_the_run_with_the_points_kept() -> None:
         assert result.state is RunState.FAILED and "device failure" in result.reason
         assert len(result.points) >= 30
         await asyncio.sleep(0.1)
-        assert np.hypot(cell.world.robot.vx, cell.world.robot.vy) == 0.0
+        assert np.hypot(cell.world.robot.vx_mm_s, cell.world.robot.vy_mm_s) == 0.0
 
 
 @pytest.mark.asyncio
 async def test_bad_parameters_refused_before_anything_moves() -> None:
     async with SimCell(part=get_builtin("circle"), time_scale=SCALE, adept_port=0) as cell:
-        before = (cell.world.robot.x, cell.world.robot.y)
+        before = (cell.world.robot.x_mm, cell.world.robot.y_mm)
         with pytest.raises(ValueError, match="above the robot's limit"):
             await track(cell, TrackingParams(speed_mm_s=900.0))
-        assert (cell.world.robot.x, cell.world.robot.y) == before
+        assert (cell.world.robot.x_mm, cell.world.robot.y_mm) == before
 
 
 @pytest.mark.asyncio

@@ -89,7 +89,7 @@ def test_part_removed_mid_run_fails_with_the_points_kept(calibration: BendCalibr
     assert result.state is RunState.FAILED and "contact lost" in result.reason
     assert len(result.points) > 100 and max(p.t_s for p in result.points) <= 25.0
     robot = state["world"].robot
-    state["world"].advance(robot.t + 0.5)  # the Halt takes effect after the command latency
+    state["world"].advance(robot.t_s + 0.5)  # the Halt takes effect after the command latency
     assert robot.state is RobotState.IDLE
     assert np.max(np.abs(part.curve.project(result.points_xy).signed_distance_mm)) <= 0.1
 

@@ -40,18 +40,22 @@ class _Pending:
 class RobotModel:
     """The robot as the world sees it. Commands take effect `latency_s` after they arrive.
 
-    State, in the world frame: `t` (s, world time), `x`, `y`, `z` (mm), `yaw_deg`, `vx`, `vy` (mm/s),
-    `wz_deg_s`.
+    State, in the world frame: `t_s` (world time), `x_mm`, `y_mm`, `z_mm`, `yaw_deg`, `vx_mm_s`, `vy_mm_s`,
+    `wz_deg_s`. Slots, so that a misspelt or old attribute name fails instead of adding a new one.
     """
+
+    __slots__ = ("cfg", "_rng", "t_s", "x_mm", "y_mm", "z_mm", "yaw_deg", "vx_mm_s", "vy_mm_s", "wz_deg_s",
+                 "mode", "_v_target", "_move_target", "_move_origin", "estop", "fault", "_pending",
+                 "_last_command_t")
 
     def __init__(self, config: RobotConfig, rng: np.random.Generator) -> None:
         self.cfg = config
         self._rng = rng
-        self.t = 0.0
-        self.x, self.y = config.home_mm
-        self.z = config.z_mm
+        self.t_s = 0.0
+        self.x_mm, self.y_mm = config.home_mm
+        self.z_mm = config.z_mm
         self.yaw_deg = 0.0
-        self.vx = self.vy = 0.0
+        self.vx_mm_s = self.vy_mm_s = 0.0
         self.wz_deg_s = 0.0
         self.mode = "idle"  # idle | vel | move | stop
         self._v_target = (0.0, 0.0, 0.0)
@@ -75,12 +79,12 @@ class RobotModel:
         """The location WHERE reports: the truth within the robot's repeatability."""
         r = self.cfg.repeatability_mm
         ex, ey = self._rng.uniform(-r, r, 2) / math.sqrt(2) if r > 0 else (0.0, 0.0)
-        return self.x + ex, self.y + ey, self.z, self.yaw_deg
+        return self.x_mm + ex, self.y_mm + ey, self.z_mm, self.yaw_deg
 
     # -- commands (validated at once, applied after the latency) ------------------------------
     def touch(self) -> None:
         """Any command, WHERE included, feeds the watchdog."""
-        self._last_command_t = self.t
+        self._last_command_t = self.t_s
 
     def command_vel(self, vx_mm_s: float, vy_mm_s: float, wz_deg_s: float) -> None:
         self._check_motion_allowed()
@@ -121,23 +125,23 @@ class RobotModel:
             raise RobotFault(ERR_ESTOP, "in ESTOP: send RESET first")
 
     def _enqueue(self, kind: str, args: tuple[float, ...]) -> None:
-        self._pending.append(_Pending(self.t + self.cfg.latency_s, kind, args))
+        self._pending.append(_Pending(self.t_s + self.cfg.latency_s, kind, args))
 
     # -- time --------------------------------------------------------------------------------
     def advance(self, t_s: float) -> None:
         """Integrate the motion up to world time `t_s`, applying commands as they come due."""
-        while self.t < t_s - 1e-12:
+        while self.t_s < t_s - 1e-12:
             t_next = t_s
             if self._pending and self._pending[0].t_apply < t_next:
-                t_next = max(self._pending[0].t_apply, self.t)
+                t_next = max(self._pending[0].t_apply, self.t_s)
             watchdog_t = self._last_command_t + self.cfg.watchdog_s
-            if self.mode == "vel" and self.t < watchdog_t < t_next:
+            if self.mode == "vel" and self.t_s < watchdog_t < t_next:
                 t_next = watchdog_t
-            self._integrate(t_next - self.t)
-            self.t = t_next
-            while self._pending and self._pending[0].t_apply <= self.t + 1e-12:
+            self._integrate(t_next - self.t_s)
+            self.t_s = t_next
+            while self._pending and self._pending[0].t_apply <= self.t_s + 1e-12:
                 self._apply(self._pending.popleft())
-            if self.mode == "vel" and self.t >= watchdog_t - 1e-12:
+            if self.mode == "vel" and self.t_s >= watchdog_t - 1e-12:
                 self.mode = "stop"
                 self.fault = "watchdog: no command for %.0f ms" % (self.cfg.watchdog_s * 1000)
 
@@ -156,7 +160,7 @@ class RobotModel:
             self.mode = "stop"
 
     def _halt(self) -> None:
-        self.vx = self.vy = self.wz_deg_s = 0.0
+        self.vx_mm_s = self.vy_mm_s = self.wz_deg_s = 0.0
         self.mode = "idle"
 
     def _integrate(self, dt: float) -> None:
@@ -169,34 +173,34 @@ class RobotModel:
         self._ramp_velocity(target[0], target[1], dt)
         self.yaw_deg += target[2] * dt
         self.wz_deg_s = target[2]
-        if self.mode == "stop" and self.vx == 0.0 and self.vy == 0.0:
+        if self.mode == "stop" and self.vx_mm_s == 0.0 and self.vy_mm_s == 0.0:
             self.mode = "idle"
             self.wz_deg_s = 0.0
 
     def _ramp_velocity(self, tvx: float, tvy: float, dt: float) -> None:
         """Move toward the target velocity at the acceleration limit; exact position update."""
-        dvx, dvy = tvx - self.vx, tvy - self.vy
+        dvx, dvy = tvx - self.vx_mm_s, tvy - self.vy_mm_s
         dv = math.hypot(dvx, dvy)
         a = self.cfg.max_accel_mm_s2
         tau = min(dv / a, dt) if dv > 0 else 0.0
         if tau > 0:
             ax, ay = a * dvx / dv, a * dvy / dv
-            nx = self.x + self.vx * tau + 0.5 * ax * tau * tau
-            ny = self.y + self.vy * tau + 0.5 * ay * tau * tau
-            self.vx += ax * tau
-            self.vy += ay * tau
+            nx = self.x_mm + self.vx_mm_s * tau + 0.5 * ax * tau * tau
+            ny = self.y_mm + self.vy_mm_s * tau + 0.5 * ay * tau * tau
+            self.vx_mm_s += ax * tau
+            self.vy_mm_s += ay * tau
             if tau >= dv / a - 1e-15:
-                self.vx, self.vy = tvx, tvy
+                self.vx_mm_s, self.vy_mm_s = tvx, tvy
         else:
-            nx, ny = self.x, self.y
+            nx, ny = self.x_mm, self.y_mm
         rest = dt - tau
-        nx += self.vx * rest
-        ny += self.vy * rest
+        nx += self.vx_mm_s * rest
+        ny += self.vy_mm_s * rest
         self._set_position(nx, ny)
 
     def _set_position(self, nx: float, ny: float) -> None:
         if self.in_workspace(nx, ny):
-            self.x, self.y = nx, ny
+            self.x_mm, self.y_mm = nx, ny
             return
         self._halt()  # a joint limit: the controller halts the arm where it is
         self.fault = "workspace limit"
@@ -207,30 +211,30 @@ class RobotModel:
         tx, ty, tz, tyaw, speed = self._move_target
         a = self.cfg.max_accel_mm_s2
         if self._move_origin is None:
-            ex, ey = tx - self.x, ty - self.y
+            ex, ey = tx - self.x_mm, ty - self.y_mm
             dist = math.hypot(ex, ey)
-            v = math.hypot(self.vx, self.vy)
-            heading = (self.vx * ex + self.vy * ey) / (v * dist) if v > 0 and dist > 0 else 1.0
+            v = math.hypot(self.vx_mm_s, self.vy_mm_s)
+            heading = (self.vx_mm_s * ex + self.vy_mm_s * ey) / (v * dist) if v > 0 and dist > 0 else 1.0
             if v > 1e-12 and heading < 1 - 1e-9:
                 t_rest = v / a
                 self._ramp_velocity(0.0, 0.0, min(dt, t_rest))
                 if dt < t_rest:
                     return
                 dt -= t_rest
-            self._move_origin = (self.x, self.y, self.yaw_deg, math.hypot(tx - self.x, ty - self.y))
+            self._move_origin = (self.x_mm, self.y_mm, self.yaw_deg, math.hypot(tx - self.x_mm, ty - self.y_mm))
         ox, oy, oyaw, dist = self._move_origin
-        self.z = tz
+        self.z_mm = tz
         if dist < 1e-9:
             self._rotate_to(tyaw, dt)
             return
         ux, uy = (tx - ox) / dist, (ty - oy) / dist
-        p = min(math.hypot(self.x - ox, self.y - oy), dist)
-        p, v = _trapezoid_step(p, math.hypot(self.vx, self.vy), dist, speed, a, dt)
-        self.x, self.y = ox + p * ux, oy + p * uy
-        self.vx, self.vy = v * ux, v * uy
+        p = min(math.hypot(self.x_mm - ox, self.y_mm - oy), dist)
+        p, v = _trapezoid_step(p, math.hypot(self.vx_mm_s, self.vy_mm_s), dist, speed, a, dt)
+        self.x_mm, self.y_mm = ox + p * ux, oy + p * uy
+        self.vx_mm_s, self.vy_mm_s = v * ux, v * uy
         self.yaw_deg = oyaw + (tyaw - oyaw) * p / dist
         if p >= dist - 1e-12 and v == 0.0:
-            self.x, self.y, self.yaw_deg = tx, ty, tyaw
+            self.x_mm, self.y_mm, self.yaw_deg = tx, ty, tyaw
             self._halt()
 
     def _rotate_to(self, yaw_deg: float, dt: float) -> None:

@@ -44,7 +44,7 @@ class World:
 
     @property
     def t(self) -> float:
-        return self.robot.t
+        return self.robot.t_s
 
     def set_part(self, part: Part | None) -> None:
         self.part = part
@@ -55,7 +55,7 @@ class World:
     def contacts(self) -> list[Contact]:
         r = self.robot
         curve = self.part.curve if self.part else None
-        return self.joystick.contacts(curve, r.x, r.y, r.vx, r.vy)
+        return self.joystick.contacts(curve, r.x_mm, r.y_mm, r.vx_mm_s, r.vy_mm_s)
 
     def true_force(self) -> tuple[float, float]:
         return self.joystick.true_force(self.contacts())
@@ -76,4 +76,4 @@ class World:
         if self.wrist is None:
             raise RuntimeError("no wrist on this world: mount one with drivers.sim.wrist.mount_wrist(world)")
         r = self.robot
-        return self.wrist.sample(self.part, r.t, r.x, r.y, r.yaw_deg)
+        return self.wrist.sample(self.part, r.t_s, r.x_mm, r.y_mm, r.yaw_deg)
