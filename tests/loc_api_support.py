@@ -11,14 +11,14 @@ from typing import Any
 
 import httpx
 
+from tests.svc_support import fast_settings
+
 LOC_TIME_SCALE = 20.0  # the jaw's procedures are slow (about a minute of robot time each)
 
 
 def loc_settings(tmp_path: Path, **kw: Any) -> Any:
     """Service settings for jaw procedures: fast, and patient with the devices. A jaw procedure makes three
     round trips per wrist output; on a loaded CI machine one of them can take over the default 1 s."""
-    from tests.svc_support import fast_settings
-
     kw.setdefault("device_timeout_s", 3.0)
     kw.setdefault("time_scale", LOC_TIME_SCALE)
     return fast_settings(tmp_path, **kw)

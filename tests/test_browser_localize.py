@@ -8,14 +8,15 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 
 from fitting.library import get_builtin
 from tests.conftest import require_or_skip
-from tests.loc_api_support import LOC_TIME_SCALE, calibration_json, wait_done
-from tests.svc_support import fast_settings, live_server, stored_run
+from tests.loc_api_support import calibration_json, loc_settings, wait_done
+from tests.svc_support import live_server, stored_run
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -47,7 +48,7 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
 
     # Chromium shares the two cores with the simulated cell and the service: a longer device timeout
     # than the lab's 1 s, so a busy machine does not fail the procedure with a late reply
-    settings = fast_settings(tmp_path, time_scale=LOC_TIME_SCALE, device_timeout_s=5.0)
+    settings = loc_settings(tmp_path, device_timeout_s=5.0)
     _, outline = get_builtin("bean").curve.sample(0.5)
     run_id = await stored_run(settings.db_path, "bean", outline)  # a traced contour to offer as a known part
     async with live_server(settings) as host:
@@ -114,10 +115,8 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                     sub.drop("dropped by the test")
                 await page.wait_for_function(f"() => {LOC}.reconnects >= 1", timeout=10_000)
                 # drawing is throttled: poll the canvas for the rolls (orange) and the part (blue)
-                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
-                                             arg=["loc-canvas", *ORANGE, orange0 + 50], timeout=10_000)
-                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
-                                             arg=["loc-canvas", *BLUE, 50], timeout=10_000)
+                await _wait_for_colour(page, "loc-canvas", ORANGE, orange0 + 50)
+                await _wait_for_colour(page, "loc-canvas", BLUE, 50)
                 assert await page.locator("#loc-candidates tbody tr").count() >= 1
                 await expect(page.locator("#loc-candidates tbody tr.chosen")).to_have_count(1)
 
@@ -153,8 +152,7 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
                 assert n >= 2
                 await expect(page.locator("#match-message")).to_contain_text(f"{n} segments")
                 assert await page.evaluate(f"() => {LOC}.matching.segments.length") == n
-                await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
-                                             arg=["match-canvas", *ORANGE, orange0 + 50], timeout=10_000)
+                await _wait_for_colour(page, "match-canvas", ORANGE, orange0 + 50)
                 await page.fill("#match-length", "0")
                 await page.click("#match-run")
                 await expect(page.locator("#match-message")).to_contain_text("422")
@@ -199,3 +197,9 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(tmp_path: Pat
             finally:
                 await browser.close()
                 await rest.aclose()
+
+
+async def _wait_for_colour(page: Any, canvas_id: str, colour: tuple[int, int, int], more_than: int) -> None:
+    """Wait (drawing is throttled) until the canvas has more than `more_than` pixels of `colour`."""
+    await page.wait_for_function(f"([id, r, g, b, n]) => ({COUNT_COLOUR})([id, r, g, b]) > n",
+                                 arg=[canvas_id, *colour, more_than], timeout=10_000)
