@@ -80,7 +80,7 @@ def test_part_removed_mid_run_fails_with_the_points_kept(calibration: BendCalibr
 
     def remove_after_25_s(world: World) -> None:
         state["world"] = world
-        if world.t >= 25.0 and world.part is not None:
+        if world.t_s >= 25.0 and world.part is not None:
             world.set_part(None)
 
     events = []
@@ -99,7 +99,7 @@ def test_over_force_fails_with_the_points_kept(calibration: BendCalibration) -> 
     bigger = part_from_json({"name": "bigger", "kind": "circle", "center_mm": [380.0, 0.0], "radius_mm": 47.0})
 
     def grow(world: World) -> None:
-        if world.t >= 25.0 and world.part is part:
+        if world.t_s >= 25.0 and world.part is part:
             world.set_part(bigger)  # the part pushes 2 mm into the stick: saturated
 
     result = run_virtual(part, TrackingParams(speed_mm_s=10.0), calibration=calibration, world_hook=grow)

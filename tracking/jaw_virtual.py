@@ -93,18 +93,18 @@ def run_procedure_virtual(
         raise ValueError("the world has no wrist: mount one (drivers.sim.wrist.mount_wrist) first")
     host = host or HostTiming()
     period = 1.0 / world.wrist.cfg.rate_hz
-    deadline = world.t + max_time_s
+    deadline = world.t_s + max_time_s
     robot = world.robot
-    t = world.t
+    t = world.t_s
     in_flight: deque[WristSample] = deque()  # taken, not yet seen by the host
     try:
         while procedure.state is RunState.RUNNING:
             in_flight.append(sample_of(world))
             step = Step()
-            if not host.stalled(world.t):
+            if not host.stalled(world.t_s):
                 robot.touch()  # the runner's WHERE of every loop feeds the controller's watchdog
                 newest = None
-                while in_flight and world.t - in_flight[0].t_s >= host.lag_s - 1e-9:
+                while in_flight and world.t_s - in_flight[0].t_s >= host.lag_s - 1e-9:
                     newest = in_flight.popleft()  # behind the stream: the runner skips to the newest
                 if newest is not None:
                     step = procedure.feed(newest)
@@ -123,14 +123,14 @@ def run_procedure_virtual(
                 break
             t += period
             world.advance(t)
-            if world.t >= deadline:
+            if world.t_s >= deadline:
                 step = procedure.abort(f"time limit: {max_time_s:.0f} s of world time")
                 if on_event is not None:
                     for event in step.events:
                         on_event(event)
     finally:
         robot.command_stop()
-        world.advance(world.t + 0.1)
+        world.advance(world.t_s + 0.1)
     return procedure
 
 

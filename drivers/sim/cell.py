@@ -48,7 +48,7 @@ class SimCell:
         """Start the clock, the pty and the TCP server. On failure nothing is left running."""
         if self._started:
             raise RuntimeError("SimCell already started")
-        self.clock.start(self._world.t)
+        self.clock.start(self._world.t_s)
         self.sensor.start()
         try:
             await self.controller.start()
@@ -98,7 +98,7 @@ class SimCell:
     # -- the world ------------------------------------------------------------------------------
     def _now(self) -> World:
         world = self._world
-        world.advance(max(self.clock.now(), world.t))
+        world.advance(max(self.clock.now(), world.t_s))
         return world
 
     @property

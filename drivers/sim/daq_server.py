@@ -37,7 +37,7 @@ class DaqServer(SerialSensorServer):
 
     def _emit_frame(self, t_s: float) -> None:
         world = self._world
-        world.advance(max(t_s, world.t))
+        world.advance(max(t_s, world.t_s))
         out = world.sample_wrist()
         self._send(encode_output(out.seq, out.v1_v, out.v2_v), droppable=True)
         self.frames_sent += 1

@@ -226,7 +226,7 @@ class SerialSensorServer:
 
     # -- streaming ------------------------------------------------------------------------------
     async def _stream(self) -> None:
-        next_t = self._world.t
+        next_t = self._world.t_s
         while True:
             if self.paused:
                 await self._streaming.wait()
@@ -244,7 +244,7 @@ class SerialSensorServer:
 
     def _emit_frame(self, t_s: float) -> None:
         world = self._world
-        world.advance(max(t_s, world.t))
+        world.advance(max(t_s, world.t_s))
         frame = world.sample_joystick()
         self._send(encode_frame(frame.seq, frame.fx_g, frame.fy_g), droppable=True)
         self.frames_sent += 1
@@ -345,7 +345,7 @@ class SerialSensorServer:
 
     def _tare(self) -> None:
         world = self._world
-        world.advance(max(self._clock.now(), world.t))
+        world.advance(max(self._clock.now(), world.t_s))
         if world.contacts():
             raise HostCommandError("under load: TARE refused while the stick touches the part")
         world.tare()

@@ -43,7 +43,8 @@ class World:
         self.wrist: WristPhysics | None = None  # the jaw on its 2-axis wrist: drivers.sim.wrist.mount_wrist
 
     @property
-    def t(self) -> float:
+    def t_s(self) -> float:
+        """World time, the robot model's clock."""
         return self.robot.t_s
 
     def set_part(self, part: Part | None) -> None:
@@ -63,7 +64,7 @@ class World:
     def sample_joystick(self) -> JoystickFrame:
         """Read the sensor now; the sequence number is 16 bits and wraps."""
         fx, fy = self.joystick.reading(*self.true_force())
-        frame = JoystickFrame(self._seq, self.t, fx, fy)
+        frame = JoystickFrame(self._seq, self.t_s, fx, fy)
         self._seq = (self._seq + 1) & 0xFFFF
         return frame
 
