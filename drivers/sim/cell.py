@@ -44,7 +44,9 @@ class SimCell:
         self.sensor = SerialSensorServer(self._world, self.clock, link_path=serial_link)
         self.controller = AdeptServer(self._now, host=adept_host, port=adept_port)
         self.stream = StateStreamServer(self._world, self.clock, self._now, host=adept_host)
-        self._world.before_advance = self.stream.sample_through  # samples on its ticks, on the way
+        # Both sample on their own ticks, on the way, in time order: the sensor steps the stream too.
+        self.sensor.then_sample_through = self.stream.sample_through
+        self._world.before_advance = self.sensor.sample_through
         self._started = False
 
     # -- lifecycle ------------------------------------------------------------------------------

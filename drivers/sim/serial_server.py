@@ -31,6 +31,7 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
 
 from drivers.joystick_codec import (
@@ -141,6 +142,9 @@ class SerialSensorServer:
         self._streaming = asyncio.Event()
         self._streaming.set()
         self._pacer = _Pacer(f"sim-{type(self).__name__}-pacer")
+        self._next_t: float | None = None  # world time of the next frame; None until streaming starts
+        # Called with each frame's time before it is sampled (SimCell: the state stream's sampler).
+        self.then_sample_through: Callable[[float], None] | None = None
         self._task: asyncio.Task[None] | None = None
 
     @property
@@ -226,25 +230,47 @@ class SerialSensorServer:
 
     # -- streaming ------------------------------------------------------------------------------
     async def _stream(self) -> None:
-        next_t = self._world.t_s
+        """Wake at each frame's instant and sample every frame due (`sample_through`)."""
+        world = self._world
+        self._next_t = next_t = world.t_s
         while True:
             if self.paused:
                 await self._streaming.wait()
-                next_t = max(next_t, self._clock.now())
+                self._next_t = next_t = max(next_t, self._clock.now())
             delay = self._clock.wall_delay(next_t)
             if delay > 0:
                 await self._pacer.sleep(delay)
                 continue
-            now = self._clock.now()
-            if now - next_t > _MAX_CATCH_UP_FRAMES / self.effective_rate_hz:
-                next_t = now  # the loop stalled: skip the frames a real sensor would have lost
-            while next_t <= now and not self.paused:
+            self.sample_through(max(self._clock.now(), world.t_s))
+            next_t = self._next_t if self._next_t is not None else next_t
+
+    def sample_through(self, t_s: float) -> None:
+        """Sample every frame due up to world time `t_s` at its own instant, and send it.
+
+        SimCell makes this the world's `before_advance`, so it runs whoever moves the world: a periodic
+        sensor samples on its own clock, so a frame's force is the world's at the frame's time even
+        when this loop woke late (the process was starved) and a request had already brought the
+        world further. Frames sampled late would pair, on the host, with the position at their
+        nominal time and not with the one they were taken at. `then` (the state stream's sampler)
+        is stepped to each frame's time first, so the two see one history."""
+        then = self.then_sample_through
+        next_t = self._next_t
+        if next_t is not None and self.running and not self.paused:
+            rate = self.effective_rate_hz
+            if t_s - next_t > _MAX_CATCH_UP_FRAMES / rate:
+                next_t = t_s  # the world jumped (a stopped process): skip, as a sensor loses frames
+            while next_t <= t_s + 1e-12:
+                if then is not None:
+                    then(next_t)
                 self._emit_frame(next_t)
-                next_t += 1.0 / self.effective_rate_hz
+                next_t += 1.0 / rate
+            self._next_t = next_t
+        if then is not None:
+            then(t_s)
 
     def _emit_frame(self, t_s: float) -> None:
         world = self._world
-        world.advance(max(t_s, world.t_s))
+        world.robot.advance(max(t_s, world.t_s))  # not world.advance: it calls sample_through
         frame = world.sample_joystick()
         self._send(encode_frame(frame.seq, frame.fx_g, frame.fy_g), droppable=True)
         self.frames_sent += 1
