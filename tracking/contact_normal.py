@@ -125,3 +125,23 @@ class CentredNormals:
         p1, x1, y1 = bins[hi]
         w = (path_mm - p0) / (p1 - p0) if p1 > p0 else 0.0
         return x0 + w * (x1 - x0), y0 + w * (y1 - y0)
+
+
+# The force on the stick pushes it off the part: along the contact's outward normal, tilted by friction
+# (mu 0.3: 17 deg) and the sensor's error; two contacts at once (a groove, a bridged mouth) tilt it
+# further, up to half the angle between the two walls' normals. Beyond this bound the chord is no
+# tangent of the outline where the tip touched it.
+MAX_NORMAL_FORCE_ANGLE_RAD = math.radians(90.0)
+MIN_CHECK_FORCE_G = 20.0  # below it a reading's direction is mostly noise: no evidence either way
+
+
+def agrees_with_force(theta: float, fx_g: float, fy_g: float,
+                      max_angle_rad: float = MAX_NORMAL_FORCE_ANGLE_RAD) -> bool:
+    """Whether the outward normal (sin, -cos) of tangent angle `theta` lies within `max_angle_rad` of
+    the reading's force. A normal pointing into the force comes from a centre path that ran backwards
+    along the outline (a seek or a back-off retracing it, a restart after the arm stopped), or across
+    it: its point would land up to two tip radii outside the part."""
+    f = math.hypot(fx_g, fy_g)
+    if f < MIN_CHECK_FORCE_G:
+        return True
+    return (math.sin(theta) * fx_g - math.cos(theta) * fy_g) / f >= math.cos(max_angle_rad) + 1e-12

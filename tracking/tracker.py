@@ -22,7 +22,7 @@ import math
 from typing import Any
 
 from tracking.adjustment import BendCalibration, adjust_contact, tip_centre
-from tracking.contact_normal import CentredNormals
+from tracking.contact_normal import CentredNormals, agrees_with_force
 from tracking.estimators import (
     LocalFit,
     TangentEstimator,
@@ -82,6 +82,7 @@ class Tracker(SteeringMixin):
         self.local = LocalFit(params.fit_window_mm)  # tip-centre geometry: contact normals, position estimators
         self.estimator: TangentEstimator = make_estimator(params, self.local)
         self.normals = CentredNormals(params.normal_half_window_mm) if params.contact_normal == "centred" else None
+        self.normals_rejected = 0  # samples whose every normal disagreed with their force: no point
         self._centre = (0.0, 0.0)
         self.mode = Mode.APPROACH
         self.state = RunState.RUNNING
@@ -337,10 +338,14 @@ class Tracker(SteeringMixin):
         self._emit_ready(self.normals.ready(s.t_s, self._geometry_theta), events)
 
     def _emit_ready(self, ready: list[tuple[Any, float | None]], events: list[Event]) -> None:
-        for (s, delta, mode, fallback), theta in ready:
-            theta = fallback if theta is None else theta
-            if theta is not None:
-                events.append(self._contact_point(s, theta, delta, mode))
+        for (s, delta, mode, fallback), chord in ready:
+            theta = chord if chord is not None else fallback
+            if theta is None:
+                continue
+            if not agrees_with_force(theta, s.fx_g, s.fy_g):
+                self.normals_rejected += 1  # no point rather than one up to 2 tip radii off
+                continue
+            events.append(self._contact_point(s, theta, delta, mode))
 
     def _contact_point(self, s: Sample, theta: float, delta: float, mode: Mode) -> ContactPoint:
         normal = (math.sin(theta), -math.cos(theta))
