@@ -246,7 +246,8 @@ class WristCalibrationManager(ProcedureManager[LiveWristCalibration, None]):
     async def _live_status(self, live: LiveWristCalibration, *, listed: bool = False) -> Status:
         row = await self.records.get(live.id)
         assert row is not None
-        row["result"] = {"points": list(live.points), "progress": live.progress}
+        if row["state"] == "running":  # once its end is stored the record is the whole truth (its result)
+            row["result"] = {"points": list(live.points), "progress": live.progress}
         return status_of(row)
 
     def _listed(self, record: Record) -> Status:

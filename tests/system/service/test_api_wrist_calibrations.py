@@ -106,3 +106,30 @@ async def test_stopping_a_wrist_calibration_halts_the_robot_and_removes_the_fixt
         assert (await client.post(f"/api/calibrations/wrist/{cal['id']}/stop")).status_code == 409
         r = await client.post("/api/localizations", json={"shape": "bean"})
         assert r.status_code == 409 and "not calibrated" in r.json()["detail"]
+
+
+@pytest.mark.asyncio
+async def test_a_status_read_as_the_end_is_stored_shows_the_stored_result(api_client: ApiClientFactory,
+                                                                           loc_settings: Settings,
+                                                                           wait_done: WaitDone) -> None:
+    """A GET that lands after the end is stored but before the procedure lets go of the robot sees the
+    stored record (its verification), not the live overlay of the points measured so far."""
+    async with api_client(loc_settings) as client:
+        manager = client.services.wrist_calibrations  # type: ignore[attr-defined]
+        store_end = manager._store_end
+        seen: list[dict[str, Any]] = []
+
+        async def store_then_read(live: Any) -> None:
+            await store_end(live)
+            assert manager.active is live  # still the running one: the window a client can hit
+            seen.append(await manager.status(live.id))
+
+        manager._store_end = store_then_read
+        r = await client.post("/api/calibrations/wrist", json={})
+        assert r.status_code == 202, r.text
+        done = await wait_done(client, f"/api/calibrations/wrist/{r.json()['id']}")
+        assert done["state"] == "completed", done["reason"]
+        assert len(seen) == 1
+        assert seen[0]["state"] == "completed" and seen[0]["verification"] == done["verification"]
+        assert seen[0]["verification"] is not None
+
