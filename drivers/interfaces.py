@@ -90,7 +90,8 @@ def positions_of(robot: Robot) -> PositionStream | None:
 
 
 class ForceReading(Protocol):
-    """One joystick frame: its sequence number, the force (g) and when the host got it (s)."""
+    """One joystick frame: its sequence number, the force (g), when the host got it and when the sensor
+    took it (s, host clock; a serial line delivers frames late by its latency, and in bursts)."""
 
     @property
     def seq(self) -> int: ...
@@ -100,6 +101,8 @@ class ForceReading(Protocol):
     def fy_g(self) -> float: ...
     @property
     def t_host_s(self) -> float: ...
+    @property
+    def t_taken_s(self) -> float: ...
 
 
 class SeqMark(Protocol):

@@ -27,7 +27,7 @@ one (every cycle, for a lease of about 3 periods), and at once after a soft stop
 position stream pairs each frame with the position at the frame's time (`ForceSamples`); a frame
 that cannot be paired is counted (`DriveStats.unpaired`) and not fed.
 
-May import tracking.types, tracking.guards, tracking.frame_times, tracking.jaw_motion's sample type,
+May import tracking.types, tracking.guards, tracking.jaw_motion's sample type,
 drivers.interfaces and drivers.errors.
 """
 
@@ -58,7 +58,6 @@ from drivers.interfaces import (
     WristOutput,
     positions_of,
 )
-from tracking.frame_times import FrameTimes
 from tracking.guards import STALL_S, DriveStats, Progress, StopWatch, stall_reason
 from tracking.jaw_motion import WristSample
 from tracking.types import (
@@ -297,15 +296,15 @@ class ForceSamples:
     """Joystick frames with the robot's location: the tracker's and the bend calibration's `Sample`s.
 
     The location is the robot's position stream's at the time the sensor took the frame when it has
-    one (no request per frame; tracking.frame_times recovers that time from the frame's seq, since its
-    arrival lags by the line's latency; a frame the stream cannot place raises Unpaired), else a WHERE."""
+    one (no request per frame; the reading's `t_taken_s`, which the driver recovers from the frame's seq
+    since its arrival lags by the line's latency; a frame the stream cannot place raises Unpaired),
+    else a WHERE."""
 
     def __init__(self, sensor: ForceSensor) -> None:
         self.sensor = sensor
         self._reading: ForceReading | None = None
         self._positions: PositionStream | None = None
         self._robot: Robot | None = None
-        self.frame_times = FrameTimes()
 
     def begin(self) -> None:
         self.sensor.discard_unread()
@@ -328,8 +327,7 @@ class ForceSamples:
         if self._positions is None:
             loc = await bounded(robot.where(), timeout_s, "no reply to WHERE")
         else:
-            taken_s = self.frame_times.taken_at(reading.seq, reading.t_host_s)
-            loc = await self._paired(self._positions, taken_s, timeout_s)
+            loc = await self._paired(self._positions, reading.t_taken_s, timeout_s)
         return Sample(t_s, reading.fx_g, reading.fy_g, loc.x_mm, loc.y_mm)
 
     @staticmethod

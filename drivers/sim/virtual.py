@@ -82,6 +82,10 @@ class VirtualForceReading:
     fy_g: float
     t_host_s: float  # world time the frame was taken
 
+    @property
+    def t_taken_s(self) -> float:
+        return self.t_host_s  # in stepped time a frame arrives the instant it is taken
+
 
 @dataclass(frozen=True, slots=True)
 class VirtualWristOutput:
