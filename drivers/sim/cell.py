@@ -138,7 +138,8 @@ class SimCell:
 
     # -- fault injection --------------------------------------------------------------------------
     def pause_sensor(self) -> None:
-        """The sensor stops streaming frames (it still answers RATE/TARE)."""
+        """The sensor's frames stop reaching the host, as with a loose cable (it still answers RATE/TARE):
+        it keeps sampling on its own clock, so after `resume_sensor` its seq shows the frames lost."""
         self.sensor.pause()
 
     def resume_sensor(self) -> None:

@@ -35,6 +35,9 @@ class DaqServer(SerialSensorServer):
         super().__init__(world, clock, rate_hz=world.wrist.cfg.rate_hz if rate_hz is None else rate_hz,
                          link_path=link_path)
 
+    def _lose_frames(self, n: int) -> None:
+        return None  # the jaw's procedures pair outputs by SYNC, not by seq: no gap needed
+
     def _emit_frame(self, t_s: float) -> None:
         world = self._world
         world.advance(max(t_s, world.t_s))

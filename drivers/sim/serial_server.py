@@ -129,6 +129,7 @@ class SerialSensorServer:
         self._last_backlog = 0
         self._last_drain_t = -math.inf  # loop time the host last read from the pty
         self.frames_dropped = 0  # frames not sent because even our own queue was full
+        self.frames_lost = 0  # frames skipped (seq jumps over them) after a pause or a stopped process
         self.commands = 0
         self._master = -1
         self._slave = -1
@@ -236,7 +237,8 @@ class SerialSensorServer:
         while True:
             if self.paused:
                 await self._streaming.wait()
-                self._next_t = next_t = max(next_t, self._clock.now())
+                due = self._next_t if self._next_t is not None else next_t
+                self._next_t = next_t = self._lose(due, self._clock.now())  # taken while paused: never sent
             delay = self._clock.wall_delay(next_t)
             if delay > 0:
                 await self._pacer.sleep(delay)
@@ -257,8 +259,8 @@ class SerialSensorServer:
         next_t = self._next_t
         if next_t is not None and self.running and not self.paused:
             rate = self.effective_rate_hz
-            if t_s - next_t > _MAX_CATCH_UP_FRAMES / rate:
-                next_t = t_s  # the world jumped (a stopped process): skip, as a sensor loses frames
+            if t_s - next_t > _MAX_CATCH_UP_FRAMES / rate:  # the world jumped (a stopped process)
+                next_t = self._lose(next_t, t_s - 1.0 / rate)
             while next_t <= t_s + 1e-12:
                 if then is not None:
                     then(next_t)
@@ -267,6 +269,20 @@ class SerialSensorServer:
             self._next_t = next_t
         if then is not None:
             then(t_s)
+
+    def _lose(self, next_t: float, t_s: float) -> float:
+        """Lose the frames due from `next_t` up to `t_s` rather than burst them out late; the next
+        frame's time. Seq skips them and the sensor keeps its phase, as a real one does: a host models
+        a periodic sensor, and a jump of phase within contiguous seqs would mislead it by the jump."""
+        if t_s < next_t:
+            return next_t
+        lost = math.floor((t_s - next_t) * self.effective_rate_hz + 1e-9) + 1
+        self._lose_frames(lost)
+        self.frames_lost += lost
+        return next_t + lost / self.effective_rate_hz
+
+    def _lose_frames(self, n: int) -> None:
+        self._world.lose_joystick_frames(n)
 
     def _emit_frame(self, t_s: float) -> None:
         world = self._world

@@ -74,6 +74,10 @@ class World:
         self._seq = (self._seq + 1) & 0xFFFF
         return frame
 
+    def lose_joystick_frames(self, n: int) -> None:
+        """`n` frames the sensor took that never reach the line: a gap in seq, as on a real sensor."""
+        self._seq = (self._seq + n) & 0xFFFF
+
     def tare(self) -> None:
         """Zero the sensor: the drift offset goes; a tare under load is refused by the caller."""
         self.joystick.offset_g = (0.0, 0.0)

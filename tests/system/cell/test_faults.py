@@ -63,8 +63,9 @@ async def test_sensor_stops_mid_stream_then_recovers(cell: SimCell) -> None:
         assert js.connected  # a stall is not a disconnection
         cell.resume_sensor()
         after = await js.read()
-        assert after.seq > before.seq
-        assert js.stats.seq_gaps == 0 and js.stats.bad_checksum == 0
+        # the sensor kept its clock: the frames it took meanwhile are one gap in seq, 15 or more of them
+        assert (after.seq - before.seq) % 65536 >= 15
+        assert js.stats.seq_gaps == 1 and js.stats.bad_checksum == 0
 
 
 @pytest.mark.asyncio
