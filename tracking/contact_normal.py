@@ -13,6 +13,15 @@ is off by at most half the turn within h. So an output point waits until the cen
 it: a delay of h / v (0.4 mm: 20 ms at 20 mm/s). A sample that has waited `max_wait_s` (the stick
 stuck in a corner) or is still waiting at the end of the run is placed with the chord from h before
 it to the newest centre.
+
+Where contact was lost (`break_path`, a sharp convex corner overrun) the centre path has a gap: the
+stick left the offset curve and met it again further round. A chord interpolated into the gap runs
+inside the arc (at a 0.5 mm corner it turned the last point's normal 6 degrees ahead: 0.105 mm out),
+and a bin spanning it averages two distant centres. So the open bin is closed at a break, and a
+window that reaches into a gap takes instead the tangent at the sample of the circle through the
+real centres on each side (the last at least h before, the first at least h after, across the gap
+if need be): a stick pivoting round a corner keeps its centre on one circle, so that is exact there
+however far round the stick came back, and it is the chord's answer on a symmetric arc.
 """
 
 from __future__ import annotations
@@ -27,6 +36,8 @@ from typing import Any
 class _Pending:
     t_s: float
     path_mm: float  # where its centre lies along the binned path
+    x: float  # its centre
+    y: float
     payload: Any  # the caller's data, handed back with the normal
 
 
@@ -42,12 +53,18 @@ class CentredNormals:
         self._path = 0.0
         self._open: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]  # sum x, sum y, n, first x, first y
         self._pending: deque[_Pending] = deque()
+        self._gaps: deque[float] = deque()  # path length of the last bin before each loss of contact
+        self._broken = False  # contact was lost since the last centre
 
     @property
     def waiting(self) -> int:
         return len(self._pending)
 
     def add(self, t_s: float, cx: float, cy: float, payload: Any) -> None:
+        if self._broken:
+            self._broken = False
+            if self._bins:
+                self._gaps.append(self._path)
         o = self._open
         if o[2] == 0:
             o[3], o[4] = cx, cy
@@ -58,7 +75,7 @@ class CentredNormals:
         if self._bins:
             _, bx, by = self._bins[-1]
             here = self._path + math.hypot(cx - bx, cy - by)
-        self._pending.append(_Pending(t_s, here, payload))
+        self._pending.append(_Pending(t_s, here, cx, cy, payload))
         if (cx - o[3]) ** 2 + (cy - o[4]) ** 2 >= self.bin_mm**2:
             self._close()
 
@@ -74,6 +91,16 @@ class CentredNormals:
         keep_from = (self._pending[0].path_mm if self._pending else self._path) - 2 * self.h - self.bin_mm
         while len(self._bins) > 2 and self._bins[1][0] < keep_from:
             self._bins.popleft()
+        while self._gaps and self._gaps[0] < self._bins[0][0]:
+            self._gaps.popleft()
+
+    def break_path(self) -> None:
+        """Contact was lost: the centre path resumes, wherever it is, at the next `add`."""
+        if self._broken or (not self._bins and not self._open[2]):
+            return
+        if self._open[2]:
+            self._close()
+        self._broken = True
 
     def ready(self, t_s: float, theta_hint: float) -> list[tuple[Any, float | None]]:
         """Samples whose window is complete (or which waited too long), with their tangent angle,
@@ -85,16 +112,88 @@ class CentredNormals:
             if not complete and t_s - p.t_s < self.max_wait_s:
                 break
             self._pending.popleft()
-            out.append((p.payload, self._theta(p.path_mm, theta_hint)))
+            out.append((p.payload, self._theta_of(p, theta_hint, complete)))
         return out
 
     def flush(self, theta_hint: float) -> list[tuple[Any, float | None]]:
         """Every waiting sample, one-sided where the path ends (the run is over)."""
         if self._open[2]:
             self._close()
-        out = [(p.payload, self._theta(p.path_mm, theta_hint)) for p in self._pending]
+        out = [(p.payload, self._theta_of(p, theta_hint, self._path >= p.path_mm + self.h))
+               for p in self._pending]
         self._pending.clear()
         return out
+
+    def _theta_of(self, p: _Pending, hint: float, complete: bool) -> float | None:
+        if complete and self._gap_near(p.path_mm):
+            theta = self._circle_theta(p)
+            if theta is not None:
+                return hint + math.remainder(theta - hint, 2.0 * math.pi)
+        return self._theta(p.path_mm, hint)
+
+    def _gap_near(self, at_mm: float) -> bool:
+        """Whether the window [at - h, at + h] reaches into a gap of the path (a loss of contact)."""
+        lo, hi = at_mm - self.h, at_mm + self.h
+        for g in self._gaps:
+            if g >= hi:
+                return False
+            if self._after(g + 1e-9)[0] > lo:  # the gap ends at the first bin after it
+                return True
+        return False
+
+    def _after(self, path_mm: float) -> tuple[float, float, float]:
+        """The first bin at or beyond a path length (the newest one if none is)."""
+        bins = self._bins
+        lo, hi = 0, len(bins) - 1
+        if bins[hi][0] < path_mm:
+            return bins[hi]
+        while hi > lo:
+            mid = (lo + hi) // 2
+            if bins[mid][0] >= path_mm:
+                hi = mid
+            else:
+                lo = mid + 1
+        return bins[lo]
+
+    def _before(self, path_mm: float) -> tuple[float, float, float]:
+        """The last bin at or before a path length (the oldest one if none is)."""
+        bins = self._bins
+        lo, hi = 0, len(bins) - 1
+        if bins[0][0] > path_mm:
+            return bins[0]
+        while hi > lo:
+            mid = (lo + hi + 1) // 2
+            if bins[mid][0] <= path_mm:
+                lo = mid
+            else:
+                hi = mid - 1
+        return bins[lo]
+
+    def _circle_theta(self, p: _Pending) -> float | None:
+        """The tangent at the sample's centre of the circle through the binned path at it (M) and real
+        centres A and B at least h before and after it: perpendicular to the sample's centre seen from
+        the circle's centre. Exact on a circle; noise along the radius at the sample moves nothing."""
+        _, ax, ay = self._before(p.path_mm - self.h)
+        _, bx, by = self._after(p.path_mm + self.h)
+        mx, my = self._at(p.path_mm)
+        ux, uy, vx, vy = mx - ax, my - ay, bx - mx, by - my
+        if math.hypot(ux, uy) < 0.5 * self.h or math.hypot(vx, vy) < 0.5 * self.h:
+            return None
+        # a pivot round a convex corner turns left, by less than a right angle between the chords;
+        # anything else (two contacts across a narrow mouth, a step back) is no circle to trust
+        dot, cross = ux * vx + uy * vy, ux * vy - uy * vx
+        if dot <= 0.0 or cross < 0.0:
+            return None
+        if cross < 1e-6 * (ux * ux + uy * uy + vx * vx + vy * vy):
+            return math.atan2(by - ay, bx - ax)  # a straight line
+        # circumcentre of A, M, B (relative to A)
+        wx, wy = bx - ax, by - ay
+        d = 2.0 * (ux * wy - uy * wx)
+        u2, w2 = ux * ux + uy * uy, wx * wx + wy * wy
+        cx = ax + (wy * u2 - uy * w2) / d
+        cy = ay + (ux * w2 - wx * u2) / d
+        nx, ny = p.x - cx, p.y - cy  # outward: the circle's centre is inside the part
+        return math.atan2(nx, -ny)  # the outward normal is (sin theta, -cos theta)
 
     def _theta(self, at_mm: float, hint: float) -> float | None:
         if len(self._bins) < 2:

@@ -271,6 +271,8 @@ class Tracker(SteeringMixin):
         self._geometry_theta = theta if local is None else local[0]
         if trusted:
             self._place(s, local, events)
+        elif f == 0.0 and self.normals is not None:
+            self.normals.break_path()  # no chord spans the gap (tracking/contact_normal.py)
         ended = self._ending(s)
         if ended:
             self._finish(t, ended[0], ended[1], events)

@@ -27,7 +27,7 @@ from virtual.tracking import run_calibration_virtual, run_virtual
 from virtual.trials import run_trial
 
 EXPECTED: dict[str, Any] = {
-    "track": ["completed", "length limit of 80 mm reached", 23.650000000000002, 542, "ad694d3a8dae3774"],
+    "track": ["completed", "length limit of 80 mm reached", 23.650000000000002, 542, "c4193c9a0b610d47"],
     "bend": ["completed", "22 points from 23 to 150 g", 20.92, "5a170c8cd731aaa3"],
     "wrist": "1e367bfe83de6ed0",
     "trial": ["completed", 2, 78.75, "197c84f522b73435"],

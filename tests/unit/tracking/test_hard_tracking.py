@@ -40,7 +40,7 @@ def trace(part: Part, speed: float, cal: BendCalibration, estimator: str = "look
     return run_virtual(part, params, config=CellConfig(seed=0, robot=RobotConfig(home_mm=start)), calibration=cal)
 
 
-@pytest.mark.parametrize("name", ["notch-v30", "slot-6mm", "square-sharp", "cross-3mm"])
+@pytest.mark.parametrize("name", ["notch-v30", "notch-v45", "slot-6mm", "square-sharp", "cross-3mm"])
 def test_hard_parts_close_within_a_tenth_at_20_mm_s(name: str, calibration: BendCalibration) -> None:
     part = hard_parts()[name]
     result = trace(part, 20.0, calibration)
@@ -124,3 +124,39 @@ def test_centred_normals_do_not_lag_round_a_corner_where_the_causal_fit_does() -
     assert centred_err < math.radians(2.5)
     assert causal_err > math.radians(10.0)
     assert sorted(got) == list(range(len(path)))  # every sample gets its normal, in order
+
+
+def _corner_with_a_gap(normals: CentredNormals, radius: float, step: float) -> tuple[dict[int, float], list[float]]:
+    """Tip centres round a sharp convex corner (a circle of `radius` about its fillet's centre) from 0
+    to 80 degrees, with no contact from 30 to 55: the stick overran the corner and came back."""
+    angles = [a for a in np.arange(0.0, math.radians(80.0), step / radius)
+              if not math.radians(30.0) < a < math.radians(55.0)]
+    got: dict[int, float] = {}
+    for k, a in enumerate(angles):
+        if k and angles[k] - angles[k - 1] > 2 * step / radius:
+            normals.break_path()  # what the tracker does on a reading of no force
+        normals.add(0.01 * k, radius * math.sin(a), radius * (1.0 - math.cos(a)), k)
+        got.update(normals.ready(0.01 * k, 0.0))
+    got.update(normals.flush(0.0))
+    return got, angles
+
+
+def test_centred_normals_do_not_span_a_loss_of_contact() -> None:
+    """notch-v45 at 20 mm/s: the last point before the stick left a 0.5 mm corner had its chord run 0.4
+    mm into the gap, inside the arc: its normal 6 degrees ahead, the point 0.105 mm out. Across a gap the
+    normal comes from the circle through real centres on both sides, as a pivot's centre path is.
+    (Its residue here, ~2 degrees, is the 0.2 mm bins' averaging of two samples, not the gap.)"""
+    got, angles = _corner_with_a_gap(CentredNormals(0.4), 3.0, 0.2)
+    assert sorted(got) == list(range(len(angles)))
+    err = [abs(got[k] - angles[k]) for k in range(len(angles))]
+    edge = [k for k in range(1, len(angles)) if angles[k] - angles[k - 1] > 0.2]
+    last, first = edge[0] - 1, edge[0]  # the last centre before the gap, the first after it
+    assert err[last] < math.radians(3.0) and err[first] < math.radians(3.0)
+    inner = [e for k, e in enumerate(err) if 3 <= k < len(angles) - 3]  # the path's own ends are one-sided
+    assert max(inner) < math.radians(3.0)
+    # without the break the chord runs into the gap: the error this fixes
+    plain = CentredNormals(0.4)
+    for k, a in enumerate(angles):
+        plain.add(0.01 * k, 3.0 * math.sin(a), 3.0 * (1.0 - math.cos(a)), k)
+    old = dict(plain.flush(0.0))
+    assert abs(old[last] - angles[last]) > math.radians(6.0) and abs(old[first] - angles[first]) > math.radians(6.0)
