@@ -27,6 +27,13 @@ _WALL_RAD = math.radians(40.0)  # force tangent this far right of the fit's: a w
 _KAPPA_HOLD_S = 0.1  # the curvature that sets a steering estimator's speed is held this long
 _COAST_DECAY = 0.7  # per sample: the tangential speed kept while seeking or backing off
 _GUESS_SPEED_MM_S = 20.0  # a steering estimator's top speed on a stale or straight-line fit
+# SEEK with no force at all: the stick is clear of the part, by up to v^2 / 4000 mm + the latency's run
+# after a loss at speed (4-5 mm at 100 mm/s), so it goes back faster than the seek speed that makes the
+# first touch gentle: a tenth of the set speed, at most 10 mm/s (at 3 mm/s the crawl back took 0.3-0.8 s
+# per corner of the rounded rectangle at --speed 100); at 30 mm/s and below nothing changes
+_DARK_SEEK_MM_S = 10.0
+_DARK_FRACTION = 0.1
+_FORCE_GAIN_REF_MM_S = 40.0  # above this speed the normal force loop's gain grows with it (issue 14)
 _FORCE_SMOOTHING = 0.5  # the force's tangent is smoothed over a few readings (+-11 deg of noise each)
 
 
@@ -78,9 +85,15 @@ class SteeringMixin:
             tx, ty = math.cos(theta), math.sin(theta)
             nx, ny = ty, -tx  # outward normal: the part is on the left of counter-clockwise travel
             vn_max = 0.25 * v + 1.0
-            vn = max(-vn_max, min(vn_max, p.force_gain_mm_s_per_g * (f - p.force_target_g)))
+            # the force error a given heading lag makes grows with the speed, and so must the loop that
+            # cancels it: at 100 mm/s, 0.02 mm/s/g moved the stick by 1 mm/s for a 50 g error; 2.5x that
+            # closes at ~26 /s against the stick's ~0.002 mm/g, well inside 30 ms of latency and sampling
+            gain = p.force_gain_mm_s_per_g * max(1.0, v / _FORCE_GAIN_REF_MM_S)
+            vn = max(-vn_max, min(vn_max, gain * (f - p.force_target_g)))
             return Velocity(v * tx + vn * nx, v * ty + vn * ny)
         vs = p.seek_speed
+        if f == 0.0 and self.mode is Mode.SEEK:
+            vs = max(vs, min(_DARK_SEEK_MM_S, _DARK_FRACTION * p.speed_mm_s))
         coast = self._coast_mm_s = self._coast_mm_s * _COAST_DECAY
         if coast < vs or not self._fit_fresh:
             if self.mode is Mode.BACKOFF:

@@ -68,9 +68,12 @@ def test_the_mouth_of_a_narrow_notch_is_within_a_tenth(calibration: BendCalibrat
     assert d.max() <= 0.1
 
 
-def test_fast_tracing_of_a_smooth_part(calibration: BendCalibration) -> None:
-    """--speed 100 on the circle, approached from the arm's home as the benchmark's built-ins are."""
-    part = get_builtin("circle")
+@pytest.mark.parametrize("name", ["circle", "ellipse", "wooden-b"])
+def test_fast_tracing_of_a_smooth_part(name: str, calibration: BendCalibration) -> None:
+    """--speed 100, approached from the arm's home as the benchmark's built-ins are: a mean of 50 mm/s
+    of perimeter or more, every point within 0.1 mm (before the normal force loop grew with the speed
+    and the stick went back faster when clear of the part: 53.8, 53.0 and 54.9 mm/s)."""
+    part = get_builtin(name)
     result = run_virtual(part, TrackingParams(speed_mm_s=100.0), config=CellConfig(seed=0), calibration=calibration)
     assert result.state is RunState.COMPLETED, result.reason
     t = [p.t_s for p in result.points]
