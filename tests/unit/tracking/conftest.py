@@ -1,5 +1,5 @@
-"""Fixtures of the tracking tests: a quiet wrist's calibration and jaw poses facing a part.
-(`calibration`, shared with the cell tests, is in tests/conftest.py.)"""
+"""Fixtures of the tracking tests: a quiet wrist's calibration, the simulated stick's true bend curve and
+jaw poses facing a part. (`calibration`, shared with the cell tests, is in tests/conftest.py.)"""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from drivers.sim.config import CellConfig
+from drivers.sim.joystick import JoystickPhysics
 from drivers.sim.wrist import WristConfig
 from fitting.localization import jaw_axes
 from fitting.parts import Part
 from fitting.segments import hull_boundary
+from tracking.adjustment import BendCalibration
 from tracking.wrist_calibration import WristCalibration
 from virtual.jaw import run_virtual_calibration
 
@@ -26,6 +29,14 @@ HullArc = Callable[[Part, float, float], float]
 def quiet_calibration() -> WristCalibration:
     """A noise- and drift-free wrist's calibration, for tests of the geometry alone."""
     return run_virtual_calibration(wrist=QUIET)
+
+
+@pytest.fixture(scope="session")
+def true_bend() -> BendCalibration:
+    """The simulated stick's own bend curve: what a perfect bend calibration would measure."""
+    js = JoystickPhysics(CellConfig().joystick, np.random.default_rng(0))
+    f = np.linspace(20.0, 170.0, 31)
+    return BendCalibration(f, np.array([js.bend_of_force(v) for v in f]))
 
 
 def _facing_pose(part: Part, yaw_deg: float, d_mm: float = -30.0, gap_mm: float = 5.0) -> tuple[float, float, float]:

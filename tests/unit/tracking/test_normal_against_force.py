@@ -11,8 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.sim.config import CellConfig
-from drivers.sim.joystick import JoystickPhysics
 from fitting.library import get_builtin
 from tracking.adjustment import BendCalibration
 from tracking.contact_normal import MIN_CHECK_FORCE_G, agrees_with_force
@@ -23,25 +21,19 @@ from tracking.types import ContactPoint, Sample
 SESSION = Path(__file__).resolve().parents[2] / "sessions" / "x10_run_start_backwards_chord.json"
 
 
-def true_bend() -> BendCalibration:
-    js = JoystickPhysics(CellConfig().joystick, np.random.default_rng(0))
-    f = np.linspace(20.0, 170.0, 31)
-    return BendCalibration(f, np.array([js.bend_of_force(v) for v in f]))
-
-
-def replay(session: dict) -> tuple[Tracker, list[ContactPoint]]:
+def replay(session: dict, bend: BendCalibration) -> tuple[Tracker, list[ContactPoint]]:
     fields = TrackingParams.__dataclass_fields__
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in session["params"].items() if k in fields}
-    tracker = Tracker(TrackingParams(**kw), true_bend(), session["tip_radius_mm"])
+    tracker = Tracker(TrackingParams(**kw), bend, session["tip_radius_mm"])
     points: list[ContactPoint] = []
     for t, fx, fy, x, y in session["samples"]:
         points += [e for e in tracker.feed(Sample(t, fx, fy, x, y)).events if isinstance(e, ContactPoint)]
     return tracker, points
 
 
-def test_a_recorded_run_whose_path_ran_backwards_places_no_point_off_the_part() -> None:
+def test_a_recorded_run_whose_path_ran_backwards_places_no_point_off_the_part(true_bend: BendCalibration) -> None:
     session = json.loads(SESSION.read_text())
-    tracker, points = replay(session)
+    tracker, points = replay(session, true_bend)
     assert len(points) >= 10  # the run touched and traced: not a vacuous pass
     xy = np.array([(p.x_mm, p.y_mm) for p in points])
     errors = np.abs(get_builtin(session["part"]).curve.project(xy).signed_distance_mm)
