@@ -1,8 +1,8 @@
 """Implicit-polynomial fits of finished runs, computed in worker processes so the event loop never waits.
 
 The points travel to a `ProcessPoolExecutor` worker (spawned, so no locks or threads of this process are
-inherited; at idle priority, so it only takes CPU time the control loop does not want), `fitting.implicit.fit_implicit`
-runs there, and the fit's JSON text comes back to be stored. The loop only awaits a future: a
+inherited; niced below every normal process and far below the control loop's real-time thread),
+`fitting.implicit.fit_implicit` runs there, and the fit's JSON text comes back to be stored. The loop only awaits a future: a
 20,000-point fit does not move the control loop's timing.
 """
 

@@ -9,7 +9,10 @@ import os
 import signal
 from typing import Any
 
-FIT_WORKER_NICE = 19  # where SCHED_IDLE is not available
+# Below the control loop (SCHED_FIFO, or nice 0 without real-time rights) yet never starved: SCHED_IDLE,
+# tried first, got no CPU at all beside two CPU-bound processes (fits waited past 120 s on a loaded
+# 2-core host). At nice 10 a fit gets about a tenth of a core a nice-0 process also wants.
+FIT_WORKER_NICE = 10
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -43,14 +46,16 @@ def lower_priority() -> None:
     """Worker initializer: a fit may take a core for a second; the control loop must not wait for one.
     It also ties the worker's life to the service's (`die_with_parent`).
 
-    SCHED_IDLE (Linux): the worker runs only on CPU time no other task wants, so it can never delay the
-    control loop's thread; elsewhere the lowest niceness."""
+    The worker runs at normal (time-sharing) policy, niced to FIT_WORKER_NICE: below every normal
+    process, far below the control loop's SCHED_FIFO thread, but still scheduled on a busy machine. It
+    drops a real-time policy it may have inherited from the thread that spawned it, and never raises a
+    niceness the service already had above FIT_WORKER_NICE."""
     die_with_parent()
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # Linux only: elsewhere AttributeError
-    except (AttributeError, OSError):
-        with contextlib.suppress(OSError):
-            os.nice(FIT_WORKER_NICE)
+    with contextlib.suppress(AttributeError, OSError):  # Linux: elsewhere no sched_setscheduler
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(AttributeError, OSError):  # no getpriority on Windows
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, max(current, FIT_WORKER_NICE))
 
 
 # The fields of GET /api/fits/{id} taken from the fit file, and the file's key for each.
