@@ -31,8 +31,13 @@ from app.store.storage import Storage
 from fitting.library import get_builtin
 from tracking.wrist_calibration import WristCalibration
 
-TIME_SCALE = 5.0  # the simulated cell runs five times faster than the wall clock
-LOC_TIME_SCALE = 20.0  # the jaw's procedures are slow (about a minute of robot time each)
+# The simulated cell runs in the test's own process, and its physics cost CPU in proportion to the time
+# scale: on a loaded 2-core host a cell 5 or 20 times faster than the clock fell seconds behind (no reply
+# to STATE within 3 s, no joystick frame within 1 s) and its runs failed on time the host could not give.
+# Runs are traced at the real cell's pace; a time-scaled run on a loaded host is a benchmark
+# (bench/real_cell.py), not a correctness test.
+TIME_SCALE = 1.0
+LOC_TIME_SCALE = 5.0  # the jaw's procedures are slow (about a minute of robot time each)
 FAST_RUN = {"shape": "circle", "speed_mm_s": 10.0}
 # Actions take only application/json (app.security), bodiless stops included: every test client sends it
 JSON_HEADERS = {"Content-Type": "application/json"}
@@ -55,6 +60,9 @@ def fast_settings(tmp_path: Path, **overrides: Any) -> Settings:
     values: dict[str, Any] = {
         "db_path": tmp_path / "touchtrace.sqlite3",
         "time_scale": TIME_SCALE,
+        # patient: the simulated devices share the host's CPU, so a busy host starves its sensor's
+        # frames too, which a lab's own sensor would not do; tests of a device falling silent set their own
+        "device_timeout_s": 3.0,
         "flush_interval_s": 0.1,
         "status_interval_s": 0.05,
         "reconnect_interval_s": 0.5,

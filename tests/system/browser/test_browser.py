@@ -216,6 +216,7 @@ async def test_dashboard_runs_draws_stops_and_lists(live_server: LiveServerFacto
 
 @pytest.mark.browser
 @pytest.mark.asyncio
+@pytest.mark.timeout(300)  # a fit and a bend calibration in real time, beside Chromium, on a loaded host
 async def test_dashboard_at_1024_px_dpr_2_fits_and_the_bend_calibration(make_settings: SettingsFactory,
                                                                         stored_run: StoredRun,
                                                                         live_server: LiveServerFactory) -> None:
@@ -229,7 +230,9 @@ async def test_dashboard_at_1024_px_dpr_2_fits_and_the_bend_calibration(make_set
         async with httpx.AsyncClient(base_url=f"http://{host}", timeout=30, headers=JSON_HEADERS) as rest:
             # plain 3L at degree 8 on this contour: two loops of zero set far from the part
             fit = (await rest.post(f"/api/runs/{run_id}/fits", json={"method": "3l", "degree": 8})).json()
-            deadline = time.monotonic() + 60
+            # the fit worker runs niced below everything else: generous on a loaded host (at SCHED_IDLE it
+            # got no CPU beside two busy processes and this waited out its old 60 s)
+            deadline = time.monotonic() + 120
             while fit["state"] in ("queued", "running") and time.monotonic() < deadline:
                 await asyncio.sleep(0.1)  # polling the fit's state
                 fit = (await rest.get(f"/api/fits/{fit['id']}")).json()

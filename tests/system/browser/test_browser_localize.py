@@ -38,6 +38,7 @@ LOC = "window.touchtrace.loc"
 
 @pytest.mark.browser
 @pytest.mark.asyncio
+@pytest.mark.timeout(300)  # a localization and a calibration's start in real procedures, beside Chromium
 async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_settings: SettingsFactory,
                                                                    stored_run: StoredRun,
                                                                    live_server: LiveServerFactory, wait_done: WaitDone,
@@ -180,7 +181,9 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                 await page.click("#wrist-calibrate")
                 await expect(page.locator("#wrist-progress")).to_be_visible(timeout=10_000)
                 await expect(page.locator("#wrist-calibrate")).to_be_disabled()
-                await page.wait_for_function(f"() => {LOC}.wrist.progress > 0", timeout=20_000)
+                # its first progress comes after the first point's outputs: at the jaw tests' time scale on a
+                # loaded host that took over 20 s, so a generous deadline for the page to show it
+                await page.wait_for_function(f"() => {LOC}.wrist.progress > 0", timeout=90_000)
                 await expect(page.locator("#wrist-message")).to_contain_text("running")
                 # meanwhile a localization of the traced contour is refused (the robot is busy): the
                 # request names the run, the page shows the 409's detail

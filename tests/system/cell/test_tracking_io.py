@@ -1,4 +1,9 @@
-"""The tracker in real time through the real drivers, against an in-process simulated cell."""
+"""The tracker in real time through the real drivers, against an in-process simulated cell.
+
+At time scale 1: these tests assert complete traces and faults handled, which a real cell does at the
+wall clock's pace. A time-scaled run through the real drivers asks the host for several times the real
+cell's rate; on a loaded 2-core machine that is a benchmark scenario (bench/real_cell.py), not a
+correctness test."""
 
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ from tracking.params import TrackingParams
 from tracking.runner import run_calibration, run_tracking
 from tracking.types import ContactPoint, RunState
 
-SCALE = 4.0  # world time runs four times faster than the clock
+SCALE = 1.0  # world time runs at the clock's pace, as on the real cell
 START = (380.0 - 45.0 - 6.0, 0.0)  # beside the circle, toward the robot base
 
 
@@ -101,12 +106,12 @@ async def test_bad_parameters_refused_before_anything_moves() -> None:
 
 @pytest.mark.asyncio
 async def test_calibration_through_the_drivers() -> None:
-    async with SimCell(part=None, time_scale=20.0, adept_port=0) as cell:
+    async with SimCell(part=None, time_scale=SCALE, adept_port=0) as cell:
         async with JoystickClient(cell.serial_url) as js, AdeptClient(*cell.adept_address) as robot:
             from tracking.calibration import CalibrationParams
 
             params = CalibrationParams(directions_deg=(180.0,), samples_per_step=6, settle_s=0.05, step_mm=0.02)
-            out = await run_calibration(js, robot, params, sim=cell, time_scale=20.0)
+            out = await run_calibration(js, robot, params, sim=cell, time_scale=SCALE)
         assert out.state == "completed", out.reason
         assert cell.world.part is None  # the fixture left the world
         js_phys = JoystickPhysics(CellConfig().joystick, np.random.default_rng(0))
