@@ -33,11 +33,12 @@ def _free_port() -> int:
 
 
 def _serve(db: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
+    """`touchtrace serve` in real time: a 5x cell's run failed early on a loaded host, with nothing to kill."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "TOUCHTRACE_FLUSH_INTERVAL_S": str(FLUSH_INTERVAL_S)}
     env.pop("TOUCHTRACE_CONFIG", None)
     with log.open("ab") as out:  # the child keeps its own copy of the descriptor
         return subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--db", str(db), "--time-scale", "5",
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--db", str(db), "--time-scale", "1",
              "--log-level", "warning"],
             cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT,
         )

@@ -18,7 +18,7 @@ from app.store.schema import POINT_COLUMNS
 from app.settings import Settings
 from tests.system.conftest import LiveServerFactory, SettingsFactory, WaitForPoints, WaitForState
 
-RUN = {"shape": "circle", "speed_mm_s": 10.0, "max_length_mm": 120.0}  # about 3 s at time scale 5
+RUN = {"shape": "circle", "speed_mm_s": 10.0, "max_length_mm": 120.0}  # about 13 s in real time
 
 
 async def _collect(
@@ -121,8 +121,8 @@ async def test_a_slow_client_skips_ahead_and_a_stalled_one_is_dropped_without_sl
             run = (await client.post("/api/runs", json=RUN)).json()
             url = f"ws://{host}/api/runs/{run['id']}/stream"
             fast = asyncio.create_task(_collect(url))
-            # the run makes ~450 messages/s; this client reads at most 100/s through small buffers
-            slow = asyncio.create_task(_collect(url, delay_s=0.01, small_buffers=True))
+            # the run makes ~90 messages/s in real time; this client reads at most 20/s through small buffers
+            slow = asyncio.create_task(_collect(url, delay_s=0.05, small_buffers=True))
             stalled = await _stalled_client(host, f"/api/runs/{run['id']}/stream")
             try:
                 final = await wait_for_state(client, run["id"])

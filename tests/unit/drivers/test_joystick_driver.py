@@ -31,8 +31,9 @@ async def cell() -> AsyncIterator[SimCell]:
 
 @pytest_asyncio.fixture
 async def js(cell: SimCell) -> AsyncIterator[JoystickClient]:
-    # a queue long enough that a stalled test process loses no frame to it
-    async with JoystickClient(cell.serial_url, frame_timeout_s=0.5, reply_timeout_s=1.0, queue_frames=1024) as client:
+    # a queue long enough that a stalled test process loses no frame to it, and timeouts long enough that
+    # a loaded host's stall (the simulated sensor shares its CPU) is not taken for a silent sensor
+    async with JoystickClient(cell.serial_url, frame_timeout_s=3.0, reply_timeout_s=3.0, queue_frames=1024) as client:
         yield client
 
 
