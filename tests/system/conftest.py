@@ -37,7 +37,7 @@ from tracking.wrist_calibration import WristCalibration
 # Runs are traced at the real cell's pace; a time-scaled run on a loaded host is a benchmark
 # (bench/real_cell.py), not a correctness test.
 TIME_SCALE = 1.0
-LOC_TIME_SCALE = 5.0  # the jaw's procedures are slow (about a minute of robot time each)
+LOC_TIME_SCALE = 2.0  # the jaw's procedures are slow (about a minute of robot time each); 5x or 20x let the lease lapse
 FAST_RUN = {"shape": "circle", "speed_mm_s": 10.0}
 # Actions take only application/json (app.security), bodiless stops included: every test client sends it
 JSON_HEADERS = {"Content-Type": "application/json"}

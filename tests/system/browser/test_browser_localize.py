@@ -38,7 +38,7 @@ LOC = "window.touchtrace.loc"
 
 @pytest.mark.browser
 @pytest.mark.asyncio
-@pytest.mark.timeout(300)  # a localization and a calibration's start in real procedures, beside Chromium
+@pytest.mark.timeout(300)  # a whole localization at the jaw tests' gentle time scale, beside Chromium
 async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_settings: SettingsFactory,
                                                                    stored_run: StoredRun,
                                                                    live_server: LiveServerFactory, wait_done: WaitDone,
@@ -113,7 +113,9 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                     seen = await page.evaluate(
                         f"() => ({{rolls: {LOC}.rolls.length, drawn: {LOC}.candidatesDrawn,"
                         f" stream: {LOC}.streamStatus, events: {LOC}.events.length}})")
-                    raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}") from None
+                    status = (await rest.get(f"/api/localizations/{loc_id}")).json()
+                    raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}, localization"
+                                         f" {status['state']}: {status.get('reason')}") from None
                 # the server drops the stream at once (one roll is never enough here, but the next one
                 # takes only a second or so): the page reconnects and its new snapshot carries on
                 channel = await host.services.localizations.channel(loc_id)
@@ -181,9 +183,7 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                 await page.click("#wrist-calibrate")
                 await expect(page.locator("#wrist-progress")).to_be_visible(timeout=10_000)
                 await expect(page.locator("#wrist-calibrate")).to_be_disabled()
-                # its first progress comes after the first point's outputs: at the jaw tests' time scale on a
-                # loaded host that took over 20 s, so a generous deadline for the page to show it
-                await page.wait_for_function(f"() => {LOC}.wrist.progress > 0", timeout=90_000)
+                await page.wait_for_function(f"() => {LOC}.wrist.progress > 0", timeout=20_000)
                 await expect(page.locator("#wrist-message")).to_contain_text("running")
                 # meanwhile a localization of the traced contour is refused (the robot is busy): the
                 # request names the run, the page shows the 409's detail

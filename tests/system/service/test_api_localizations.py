@@ -18,7 +18,7 @@ from fitting.library import get_builtin
 from fitting.segments import curve_boundary, total_curvature_between
 from app.settings import Settings
 from tests.system.conftest import (
-    ApiClientFactory, LiveServerFactory, RobotAtRest, SettingsFactory, StoredRun, UploadCalibration, WaitDone,
+    LOC_TIME_SCALE, ApiClientFactory, LiveServerFactory, RobotAtRest, SettingsFactory, StoredRun, UploadCalibration, WaitDone,
     WaitRolls,
 )
 
@@ -160,7 +160,7 @@ async def test_a_localization_finds_the_part_streams_its_rolls_and_is_stored(loc
     assert final["pose"] == est["candidates"][est["chosen"]]["pose"]
     assert len(final["rolls"]) >= 2 and final["counters"]["rolls"] == len(final["rolls"])
     # the procedure's time is robot time: the cell runs LOC_TIME_SCALE times faster than the wall clock
-    assert final["figures"]["duration_s"] > 3 * final["figures"]["wall_s"]
+    assert final["figures"]["duration_s"] > 0.6 * LOC_TIME_SCALE * final["figures"]["wall_s"] > final["figures"]["wall_s"]
     assert all(r["length_mm"] > 0 and math.isfinite(r["theta_rad"]) for r in final["rolls"])
     assert final["part"]["perimeter_mm"] == pytest.approx(get_builtin("bean").perimeter_mm, rel=1e-6)
     assert len(final["part"]["outline_mm"]) > 200
