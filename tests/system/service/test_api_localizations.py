@@ -18,8 +18,8 @@ from fitting.library import get_builtin
 from fitting.segments import curve_boundary, total_curvature_between
 from app.settings import Settings
 from tests.system.conftest import (
-    LOC_TIME_SCALE, ApiClientFactory, LiveServerFactory, RobotAtRest, SettingsFactory, StoredRun, UploadCalibration, WaitDone,
-    WaitRolls,
+    LOC_TIME_SCALE, ApiClientFactory, LiveServerFactory, RobotAtRest, SettingsFactory, StoredRun,
+    UploadCalibration, WaitDone, WaitRolls,
 )
 
 
