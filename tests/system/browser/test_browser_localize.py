@@ -38,6 +38,7 @@ LOC = "window.touchtrace.loc"
 
 @pytest.mark.browser
 @pytest.mark.asyncio
+@pytest.mark.timeout(300)  # a whole localization at the jaw tests' gentle time scale, beside Chromium
 async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_settings: SettingsFactory,
                                                                    stored_run: StoredRun,
                                                                    live_server: LiveServerFactory, wait_done: WaitDone,
@@ -112,7 +113,9 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                     seen = await page.evaluate(
                         f"() => ({{rolls: {LOC}.rolls.length, drawn: {LOC}.candidatesDrawn,"
                         f" stream: {LOC}.streamStatus, events: {LOC}.events.length}})")
-                    raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}") from None
+                    status = (await rest.get(f"/api/localizations/{loc_id}")).json()
+                    raise AssertionError(f"no rolls or candidates drawn: {seen}, page errors {errors}, localization"
+                                         f" {status['state']}: {status.get('reason')}") from None
                 # the server drops the stream at once (one roll is never enough here, but the next one
                 # takes only a second or so): the page reconnects and its new snapshot carries on
                 channel = await host.services.localizations.channel(loc_id)
