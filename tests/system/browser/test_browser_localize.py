@@ -170,12 +170,13 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                 await expect(page.locator("#match-message")).to_contain_text("422")
                 await expect(page.locator("#match-message")).to_have_class("message error")
                 # last, the Calibrate button: a measured calibration and its progress over /api/events,
-                # stopped after a while to keep the test short. Its request is lengthened (10x the outputs
-                # per point, a minute of wall time) so that it is still running when the busy check below
-                # comes, however slow the browser is.
+                # stopped after a while to keep the test short. Its request is lengthened (twice the outputs
+                # per point: about a minute of wall time at the jaw tests' time scale of 2, its first point in
+                # a few seconds) so that it is still running when the busy check below comes, however slow the
+                # browser is.
                 async def longer(route: Route) -> None:
                     if route.request.method == "POST":
-                        await route.continue_(post_data=json.dumps({"outputs_per_point": 900}))
+                        await route.continue_(post_data=json.dumps({"outputs_per_point": 180}))
                     else:
                         await route.continue_()
 
@@ -197,7 +198,7 @@ async def test_localize_panel_calibrates_localizes_draws_and_lists(make_loc_sett
                 await expect(msg).to_contain_text("409", timeout=10_000)
                 await expect(msg).to_contain_text("busy")
                 measuring = (await rest.get("/api/calibrations/wrist")).json()[0]
-                assert measuring["state"] == "running" and measuring["params"]["outputs_per_point"] == 900
+                assert measuring["state"] == "running" and measuring["params"]["outputs_per_point"] == 180
                 cal_id = measuring["id"]
                 r = await rest.post(f"/api/calibrations/wrist/{cal_id}/stop")
                 assert r.status_code == 200, r.text
