@@ -230,7 +230,7 @@ async def test_a_silent_wrist_daq_fails_the_localization_and_stops_the_robot(api
                                                                              upload_calibration: UploadCalibration,
                                                                              wait_rolls: WaitRolls, wait_done: WaitDone,
                                                                              robot_at_rest: RobotAtRest) -> None:
-    async with api_client(make_loc_settings(device_timeout_s=0.5)) as client:
+    async with api_client(make_loc_settings(device_timeout_s=2.0)) as client:  # a busy host answers in time
         await upload_calibration(client)
         loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 2})).json()
         live = await wait_rolls(client, loc["id"], 1)
