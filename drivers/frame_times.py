@@ -28,7 +28,7 @@ from collections import deque
 
 import numpy as np
 
-SEQ_MODULO = 65536
+from drivers.line_codec import SEQ_MODULO
 
 
 class FrameTimes:
@@ -60,6 +60,7 @@ class FrameTimes:
         self._frames.clear()
         self._last_seq, self._k, self._period_s, self._since_fit = None, 0, None, 0
         self._offset = math.inf
+        self._late = 0
 
     def taken_at(self, seq: int, t_host_s: float) -> float:
         """The host time frame `seq`, seen at `t_host_s`, was taken (fed in arrival order)."""
@@ -100,7 +101,8 @@ class FrameTimes:
         slope, icept = np.polyfit(x, y, 1)
         # Refit through the frames that came no later than the median: the late ones (a stall's backlog,
         # all read at once) would tilt the line, and a tilted period moves every estimate.
-        prompt = (y - (icept + slope * x)) <= np.median(y - (icept + slope * x))
+        residual = y - (icept + slope * x)
+        prompt = residual <= np.median(residual)
         if int(prompt.sum()) >= 2 and np.ptp(x[prompt]) > 0:
             slope = np.polyfit(x[prompt], y[prompt], 1)[0]
         slope = float(slope)
