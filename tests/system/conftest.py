@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
+import signal
 import socket
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -176,18 +178,30 @@ def live_server() -> LiveServerFactory:
     return _live_server
 
 
-async def _wait_for_state(client: httpx.AsyncClient, run_id: int, *, timeout_s: float = 60.0) -> dict[str, Any]:
-    """Poll a run until it is no longer running; returns its final status."""
+async def _poll(client: httpx.AsyncClient, url: str, done: Callable[[dict[str, Any]], bool], *, timeout_s: float,
+                what: Callable[[dict[str, Any]], str], period_s: float = 0.05) -> dict[str, Any]:
+    """Poll a status URL, as a lab PC's script would (the client has no event to wait on), until `done`
+    says so; a TimeoutError after `timeout_s` says what the status was, in `what`'s words."""
     deadline = time.monotonic() + timeout_s
     while True:
-        r = await client.get(f"/api/runs/{run_id}")
+        r = await client.get(url)
         r.raise_for_status()
-        run: dict[str, Any] = r.json()
-        if run["state"] != "running":
-            return run
+        body: dict[str, Any] = r.json()
+        if done(body):
+            return body
         if time.monotonic() > deadline:
-            raise TimeoutError(f"run {run_id} still running after {timeout_s} s: {run['counters']}")
-        await asyncio.sleep(0.05)
+            raise TimeoutError(f"{url} after {timeout_s} s: {what(body)}")
+        await asyncio.sleep(period_s)
+
+
+def _ended(body: dict[str, Any]) -> bool:
+    return bool(body["state"] != "running")
+
+
+async def _wait_for_state(client: httpx.AsyncClient, run_id: int, *, timeout_s: float = 60.0) -> dict[str, Any]:
+    """Poll a run until it is no longer running; returns its final status."""
+    return await _poll(client, f"/api/runs/{run_id}", _ended, timeout_s=timeout_s,
+                       what=lambda run: f"still running: {run['counters']}")
 
 
 @pytest.fixture
@@ -198,20 +212,38 @@ def wait_for_state() -> WaitForState:
 
 async def _wait_for_points(client: httpx.AsyncClient, run_id: int, n: int, *, timeout_s: float = 30.0) -> dict[str, Any]:
     """Poll a run until it has `n` points or has ended; returns its status."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        run: dict[str, Any] = (await client.get(f"/api/runs/{run_id}")).json()
-        if run["counters"]["points"] >= n or run["state"] != "running":
-            return run
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"run {run_id} has {run['counters']['points']} points after {timeout_s} s")
-        await asyncio.sleep(0.05)
+    return await _poll(client, f"/api/runs/{run_id}", lambda run: run["counters"]["points"] >= n or _ended(run),
+                       timeout_s=timeout_s, what=lambda run: f"{run['counters']['points']} points")
 
 
 @pytest.fixture
 def wait_for_points() -> WaitForPoints:
     """`await wait_for_points(client, run_id, n, timeout_s=30)`: the run once it has n points (or ended)."""
     return _wait_for_points
+
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+
+
+async def run_lab_script(name: str, *args: str, cwd: Path, env: dict[str, str],
+                         timeout_s: float = 60.0) -> tuple[int, str, str]:
+    """One of scripts/ as a lab PC runs it: (exit code, stdout, stderr). The scripts that wait for a
+    procedure end when the service ends it (no progress for a few seconds fails it), so `timeout_s` only
+    guards the test; on it the script is killed and reaped, its pipes closed, and its stderr so far told."""
+    proc = await asyncio.create_subprocess_exec(
+        "bash", str(SCRIPTS / name), *args, cwd=cwd, env=env, start_new_session=True,  # its curls die with it
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )
+    talk = asyncio.ensure_future(proc.communicate())
+    try:
+        out, err = await asyncio.wait_for(asyncio.shield(talk), timeout_s)
+    except BaseException as exc:  # the timeout, or the test cancelled: nothing may outlive it
+        os.killpg(proc.pid, signal.SIGKILL)
+        _, err = await talk  # reaped, both pipes at EOF and closed
+        if isinstance(exc, TimeoutError):
+            raise AssertionError(f"{name} {' '.join(args)} still running after {timeout_s} s:\n{err.decode()}") from None
+        raise
+    return proc.returncode or 0, out.decode(), err.decode()
 
 
 async def _stored_run(db: Path, shape: str, points_mm: Any) -> int:
@@ -254,16 +286,8 @@ def upload_calibration(calibration_json: dict[str, Any]) -> UploadCalibration:
 
 async def _wait_done(client: httpx.AsyncClient, url: str, *, timeout_s: float = 90.0) -> dict[str, Any]:
     """Poll a procedure's status until it is no longer running."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        r = await client.get(url)
-        r.raise_for_status()
-        body: dict[str, Any] = r.json()
-        if body["state"] != "running":
-            return body
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{url} still running after {timeout_s} s: progress {body.get('progress')}")
-        await asyncio.sleep(0.1)
+    return await _poll(client, url, _ended, timeout_s=timeout_s, period_s=0.1,
+                       what=lambda body: f"still running, progress {body.get('progress')}")
 
 
 @pytest.fixture
@@ -274,14 +298,8 @@ def wait_done() -> WaitDone:
 
 async def _wait_rolls(client: httpx.AsyncClient, loc_id: int, n: int, *, timeout_s: float = 60.0) -> dict[str, Any]:
     """Poll a localization until it has rolled `n` times or has ended."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body: dict[str, Any] = (await client.get(f"/api/localizations/{loc_id}")).json()
-        if body["counters"]["rolls"] >= n or body["state"] != "running":
-            return body
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"localization {loc_id} has {body['counters']['rolls']} rolls after {timeout_s} s")
-        await asyncio.sleep(0.05)
+    return await _poll(client, f"/api/localizations/{loc_id}", lambda b: b["counters"]["rolls"] >= n or _ended(b),
+                       timeout_s=timeout_s, what=lambda body: f"{body['counters']['rolls']} rolls")
 
 
 @pytest.fixture

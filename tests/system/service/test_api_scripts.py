@@ -3,7 +3,6 @@ points, fit it, as a lab PC would."""
 
 from __future__ import annotations
 
-import asyncio
 import csv
 import json
 import os
@@ -13,23 +12,25 @@ from pathlib import Path
 import httpx
 import pytest
 
+from app.settings import Settings
 from fitting.library import get_builtin
 from tests.conftest import require_or_skip
+from tests.system.conftest import (
+    LiveServerFactory,
+    StoredRun,
+    WaitForPoints,
+    run_lab_script,
+)
 from tracking.contour_csv import CONTOUR_CSV_HEADER
-from app.settings import Settings
-from tests.system.conftest import LiveServerFactory, StoredRun, WaitForPoints
 
-SCRIPTS = Path(__file__).resolve().parents[3] / "scripts"
+# localize.sh and calibrate_wrist.sh wait for a procedure of about a minute of robot time at the suite's
+# time scale of 2: on a loaded 2-core host that took over 60 s of wall time
+_PROCEDURE_TIMEOUT_S = 300.0
 
 
-async def _script(host: str, name: str, *args: str, cwd: Path) -> tuple[int, str, str]:
+async def _script(host: str, name: str, *args: str, cwd: Path, timeout_s: float = 60.0) -> tuple[int, str, str]:
     env = {**os.environ, "TOUCHTRACE_URL": f"http://{host}"}
-    proc = await asyncio.create_subprocess_exec(
-        "bash", str(SCRIPTS / name), *args, cwd=cwd, env=env,
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
-    )
-    out, err = await asyncio.wait_for(proc.communicate(), 60)
-    return proc.returncode or 0, out.decode(), err.decode()
+    return await run_lab_script(name, *args, cwd=cwd, env=env, timeout_s=timeout_s)
 
 
 @pytest.mark.asyncio
@@ -89,12 +90,13 @@ async def test_lab_pc_scripts_for_the_jaw(tmp_path: Path, loc_settings: Settings
         code, out, err = await _script(host, "localize.sh", "bean", cwd=tmp_path)
         assert code == 1 and "HTTP 409" in err and "not calibrated" in err
 
-        code, out, err = await _script(host, "calibrate_wrist.sh", cwd=tmp_path)
+        code, out, err = await _script(host, "calibrate_wrist.sh", cwd=tmp_path, timeout_s=_PROCEDURE_TIMEOUT_S)
         assert code == 0, err
         verification = json.loads(out)
         assert len(verification["positions_mm"]) == 17 and verification["summary"]["max_abs_error_mm"] < 1.0
 
-        code, out, err = await _script(host, "localize.sh", "bean", "ours", "45", cwd=tmp_path)
+        code, out, err = await _script(host, "localize.sh", "bean", "ours", "45", cwd=tmp_path,
+                                      timeout_s=_PROCEDURE_TIMEOUT_S)
         assert code == 0, err
         pose = json.loads(out)
         assert set(pose) == {"angle_deg", "tx_mm", "ty_mm"} and "completed" in err

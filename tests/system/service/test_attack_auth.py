@@ -22,12 +22,25 @@ from websockets.exceptions import InvalidStatus
 from app.cli import main as cli_main
 from app.security.bind import check_bind
 from app.security.tokens import TokenStore
-from tests.conftest import require_or_skip
 from app.settings import Settings
+from tests.conftest import require_or_skip
 from tests.system.conftest import (
-    BASE_URL, FAST_RUN, JSON_HEADERS, ApiClientFactory, LiveServerFactory, RobotAtRest, SettingsFactory,
+    BASE_URL,
+    FAST_RUN,
+    JSON_HEADERS,
+    ApiClientFactory,
+    LiveServerFactory,
+    RobotAtRest,
+    SettingsFactory,
+    run_lab_script,
 )
-from tests.system.service.conftest import OPERATOR, VIEWER, AddTokens, Detail, GuardedClientFactory
+from tests.system.service.conftest import (
+    OPERATOR,
+    VIEWER,
+    AddTokens,
+    Detail,
+    GuardedClientFactory,
+)
 
 SHAPE = {"name": "my-disc", "kind": "circle", "center_mm": [380.0, 0.0], "radius_mm": 40.0}
 
@@ -236,18 +249,12 @@ async def test_the_lab_scripts_send_the_token_from_the_environment(tmp_path: Pat
                                                                    live_server: LiveServerFactory) -> None:
     require_or_skip(shutil.which("curl") is not None, "curl")
     tokens = add_tokens(settings.db_path)
-    scripts = Path(__file__).resolve().parents[3] / "scripts"
 
     async def script(host: str, token: str | None, *args: str) -> tuple[int, str, str]:
         env = {k: v for k, v in os.environ.items() if k != "TOUCHTRACE_TOKEN"} | {"TOUCHTRACE_URL": f"http://{host}"}
         if token is not None:
             env["TOUCHTRACE_TOKEN"] = token
-        proc = await asyncio.create_subprocess_exec(
-            "bash", str(scripts / args[0]), *args[1:], cwd=tmp_path, env=env,
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
-        )
-        out, err = await asyncio.wait_for(proc.communicate(), 60)
-        return proc.returncode or 0, out.decode(), err.decode()
+        return await run_lab_script(args[0], *args[1:], cwd=tmp_path, env=env)
 
     async with live_server(settings) as host:
         code, _, err = await script(host, None, "start_run.sh", "circle", "10")
