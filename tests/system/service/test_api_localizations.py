@@ -274,4 +274,6 @@ async def test_the_seed_method_runs_through_the_service_with_its_two_rolls(api_c
     assert final["method"] == "seed" and final["estimate"]["method"] == "seed"
     assert len(final["rolls"]) == 2
     assert sum(abs(roll["theta_rad"]) for roll in final["rolls"]) == pytest.approx(math.radians(90.0), abs=0.01)
-    assert final["estimate"]["candidates"] and final["truth"] is not None
+    # when the rolls measured no (L1, theta1) that wooden-b has, say what they measured
+    assert final["estimate"]["candidates"], (final["estimate"]["message"], final["estimate"]["rolls"])
+    assert final["truth"] is not None
