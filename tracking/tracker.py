@@ -281,8 +281,12 @@ class Tracker(SteeringMixin):
         new = self._mode_for(self._median_force(f))
         if new is not self.mode:
             if new is Mode.TRACK:
-                theta_bar = wrap_near(theta_from_force(s.fx_g, s.fy_g), theta)
-                self.theta_rad, self.kappa_per_mm = est.update(x, y, self.s_mm, theta_bar)
+                # back in the band by the median of three, but this reading may be weak or none: its
+                # direction is then noise (a zero reading's is arbitrary; at x10 it turned the heading
+                # by 140 degrees, and the seek that followed went off the part for good)
+                if f >= self.params.force_low_g:
+                    theta_bar = wrap_near(theta_from_force(s.fx_g, s.fy_g), theta)
+                    self.theta_rad, self.kappa_per_mm = est.update(x, y, self.s_mm, theta_bar)
             elif self.mode is Mode.TRACK:
                 self.corrections += 1
                 # off the band: too fast for here; coast on along the curve, and ramp up again lower

@@ -146,6 +146,24 @@ def test_seek_moves_toward_the_part_and_backoff_away(estimator: str) -> None:
     assert tr.corrections == 1
 
 
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_a_zero_reading_that_ends_a_backoff_does_not_turn_the_heading(estimator: str) -> None:
+    """The median of three ends a BACKOFF on a reading of no force at all (seen at x10 just after a
+    hard first touch): that reading has no direction, and the SEEK after it must still head in."""
+    tr = Tracker(TrackingParams(speed_mm_s=5.0, estimator=estimator))
+    touch(tr)  # the part lies toward +x: the heading is -90 degrees
+    t, steps = 0.02, []
+    for fx in (-160.0, -160.0, -60.0, 0.0, 0.0):
+        steps.append(tr.feed(Sample(t, fx, 0.0, 300.0, -0.01)))
+        t += 0.01
+    modes = [(e.previous, e.mode) for e in events_of(steps, ModeChange)]
+    assert modes == [(Mode.TRACK, Mode.BACKOFF), (Mode.BACKOFF, Mode.TRACK), (Mode.TRACK, Mode.SEEK)]
+    assert math.degrees(tr.theta_rad) == pytest.approx(-90.0, abs=5.0)
+    seek = steps[-1].command
+    assert isinstance(seek, Velocity)
+    assert math.degrees(math.atan2(seek.vy_mm_s, seek.vx_mm_s)) == pytest.approx(0.0, abs=20.0)  # into the part
+
+
 def test_one_noisy_reading_does_not_switch_modes() -> None:
     tr = Tracker(TrackingParams(speed_mm_s=5.0))
     touch(tr)
