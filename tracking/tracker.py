@@ -56,6 +56,10 @@ _SEEK_TANGENT_FRACTION = 0.0  # SEEK/BACKOFF move along the normal only: no slip
 # in the reading that the next tangent update takes theta_bar from
 _LOST_SPEED_FACTOR = 0.5  # a lost contact halves the speed the steering ramps up from again
 _STOP_TIME_S = 0.1  # latency and deceleration: the arm runs on about v * this after contact is lost
+# No sample for this long: the host was away (a stall; the controller's lease stopped the arm). The
+# overforce clock restarts then, so that the back-off gets its full overforce_s once the host is back:
+# at x10, a 0.4 s stall with the stick pressed at 170 g was 4 s of world time, and failed the run at once.
+_HOST_AWAY_S = 0.1
 _CLOSE_TURNING_RAD = _TWO_PI - math.pi / 3  # the contour may close only after most of a turn
 
 
@@ -138,13 +142,14 @@ class Tracker(SteeringMixin):
         t = sample.t_s
         if self._t_first is None:
             self._t_first = t
-        if self._t_prev is not None and t > self._t_prev:
-            self._dt_s += 0.1 * (min(t - self._t_prev, 0.1) - self._dt_s)
+        gap = 0.0 if self._t_prev is None else t - self._t_prev
+        if gap > 0.0:
+            self._dt_s += 0.1 * (min(gap, 0.1) - self._dt_s)
         self._t_prev = t
         f = math.hypot(sample.fx_g, sample.fy_g)
         self._move(sample, f)
         events: list[Event] = []
-        failure = self._safety(t, f)
+        failure = self._safety(t, f, gap)
         if failure:
             return self._finish(t, RunState.FAILED, failure, events)
         if self.mode is Mode.APPROACH:
@@ -174,10 +179,10 @@ class Tracker(SteeringMixin):
         if self._t_prev is not None and s.t_s < self._t_prev:
             raise ValueError(f"sample time went backwards: {s.t_s} s after {self._t_prev} s")
 
-    def _safety(self, t: float, f: float) -> str:
+    def _safety(self, t: float, f: float, gap_s: float) -> str:
         p = self.params
         if f >= p.overforce_g:
-            if self._over_since is None:
+            if self._over_since is None or gap_s > _HOST_AWAY_S:
                 self._over_since = t
             elif t - self._over_since > p.overforce_s:
                 return f"force above {p.overforce_g:.0f} g for longer than {p.overforce_s:g} s"

@@ -188,6 +188,23 @@ def test_force_above_the_safety_level_for_too_long_fails_with_a_halt() -> None:
     assert tr.feed(Sample(t, -170.0, 0.0, 300.0, 0.0)).command is None  # done: nothing more
 
 
+def test_a_host_stall_while_pressed_gives_the_backoff_its_full_overforce_time() -> None:
+    """A stalled host (the controller's lease stopped the arm) sees the stick still pressed 4 s later:
+    the clock restarts, and only a back-off that fails for overforce_s from then fails the run."""
+    tr = Tracker(TrackingParams(speed_mm_s=5.0, overforce_s=0.5))
+    touch(tr)
+    tr.feed(Sample(0.02, -170.0, 0.0, 300.0, 0.0))
+    step = tr.feed(Sample(4.02, -170.0, 0.0, 300.0, 0.0))  # the next frame the host saw
+    assert tr.state is RunState.RUNNING and tr.mode is Mode.BACKOFF
+    assert isinstance(step.command, Velocity) and step.command.vx_mm_s < 0  # away from the part
+    t = 4.03
+    while tr.state is RunState.RUNNING and t < 6.0:
+        tr.feed(Sample(t, -170.0, 0.0, 300.0, 0.0))  # the back-off relieves nothing
+        t += 0.01
+    assert tr.state is RunState.FAILED and "force above 168 g" in tr.reason
+    assert 0.5 < t - 4.02 < 0.6
+
+
 def test_losing_contact_for_good_fails() -> None:
     tr = Tracker(TrackingParams(speed_mm_s=5.0, lost_contact_mm=4.0))
     touch(tr)
