@@ -262,7 +262,9 @@ async def service_runs(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any
     plans = [
         (1.0, [("quiet", 0), ("quiet (consecutive)", 0), ("frozen 3 x 0.4 s", 0), ("2 CPU hogs", 2),
                ("controller silent", 0)]),
-        (10.0, [("time scale 10", 0), ("time scale 10, frozen 3 x 0.4 s", 0)]),
+        # x10 runs vary from run to run (the host's jitter is a tenth of the world's time budget): each
+        # is repeated, so that one lucky run cannot stand for the claim
+        (10.0, [(f"time scale 10{kind} #{k}", 0) for kind in ("", ", frozen 3 x 0.4 s") for k in (1, 2, 3)]),
     ]
     for time_scale, scenarios in plans:
         with tempfile.TemporaryDirectory() as tmp:
