@@ -21,13 +21,13 @@ import pytest
 
 from fitting.library import get_builtin
 from tests.conftest import require_or_skip
-from tests.system.conftest import JSON_HEADERS, LiveServerFactory, SettingsFactory, StoredRun
-
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
-]
+from tests.system.browser.chromium import launch_args
+from tests.system.conftest import (
+    JSON_HEADERS,
+    LiveServerFactory,
+    SettingsFactory,
+    StoredRun,
+)
 
 ZONE = "Europe/Berlin"  # the browser's time zone: UTC+01:00 in December, so local time differs from UTC
 SHORT_CALIBRATION = {"directions_deg": [180.0, 225.0], "step_mm": 0.02, "settle_s": 0.05, "samples_per_step": 5}
@@ -53,10 +53,6 @@ SIZED_BY_DPR = """(id) => {
   return c.clientWidth > 0 && c.width === Math.round(c.clientWidth * dpr) && c.height === Math.round(c.clientHeight * dpr)
     && !!c.dataset.labels;
 }"""
-
-
-def launch_args() -> dict[str, Any]:
-    return {"executable_path": shutil.which("chromium") or CHROMIUM, "args": CHROMIUM_ARGS, "headless": True}
 
 
 async def axis_labels(page: Any, canvas_id: str) -> dict[str, Any]:
@@ -383,7 +379,7 @@ async def test_jog_panel_moves_the_stick_saves_a_position_and_starts_a_run_from_
                     assert (await rest.post("/api/runs/1/stop")).status_code == 200
                 await expect(page.locator("#run-state")).to_have_text("stopped", timeout=15_000)
                 await page.click("#tabs button:has-text('Jog')")
-                await page.click(f"#positions tbody tr[data-name='below circle'] button:has-text('Delete')")
+                await page.click("#positions tbody tr[data-name='below circle'] button:has-text('Delete')")
                 await expect(page.locator("#positions tbody tr")).to_have_count(0, timeout=10_000)
                 assert errors == []
             finally:

@@ -18,8 +18,15 @@ import pytest
 
 from fitting.library import get_builtin
 from tests.conftest import require_or_skip
-from tests.system.browser.test_browser import RECORD_TEXTS, ZONE, axis_labels, launch_args, local
-from tests.system.conftest import JSON_HEADERS, LiveServerFactory, SettingsFactory, StoredRun, WaitDone
+from tests.system.browser.chromium import launch_args
+from tests.system.browser.test_browser import RECORD_TEXTS, ZONE, axis_labels, local
+from tests.system.conftest import (
+    JSON_HEADERS,
+    LiveServerFactory,
+    SettingsFactory,
+    StoredRun,
+    WaitDone,
+)
 
 # Canvas pixels close to a colour: the candidates' orange (#e36209), the contacts' blue (#1f6feb).
 COUNT_COLOUR = """([id, r, g, b]) => {

@@ -7,15 +7,13 @@ is refused; with no token there is no dialog and the badge says no sign-in is ne
 from __future__ import annotations
 
 import contextlib
-import shutil
 from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
 
 from app.security.tokens import TokenStore
-from tests.conftest import require_or_skip
-from tests.system.browser.test_browser import launch_args
+from tests.system.browser.chromium import dashboard_page
 from tests.system.conftest import LiveServerFactory, SettingsFactory
 
 pytestmark = [pytest.mark.browser, pytest.mark.asyncio]
@@ -30,19 +28,8 @@ def make_token(settings: Any, role: str, name: str) -> str:
 @contextlib.asynccontextmanager
 async def dashboard(settings: Any, live_server: LiveServerFactory) -> AsyncIterator[tuple[Any, list[str]]]:
     """The dashboard of a live server in Chromium: (page, its uncaught errors); `settings` has its tokens."""
-    require_or_skip(shutil.which("chromium") is not None, "chromium")
-    from playwright.async_api import async_playwright
-
-    async with live_server(settings) as host, async_playwright() as pw:
-        browser = await pw.chromium.launch(**launch_args())
-        try:
-            page = await browser.new_page(viewport={"width": 1400, "height": 1000})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            await page.goto(f"http://{host}/")
-            yield page, errors
-        finally:
-            await browser.close()
+    async with live_server(settings) as host, dashboard_page(host, viewport={"width": 1400, "height": 1000}) as seen:
+        yield seen
 
 
 async def sign_in(page: Any, token: str) -> None:
