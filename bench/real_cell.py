@@ -248,6 +248,7 @@ async def one_run(api: Api, procs: Processes, scenario: str, length_mm: float) -
         "control_period_ms_p99": fig.get("control_period_ms_p99"),
         "frames_skipped": fig.get("control_frames_skipped"),
         "frames_unpaired": fig.get("control_frames_unpaired"),
+        "arm_stops": fig.get("arm_stops"),  # the arm's own stops: a lease lapsed when the host was late
     }
     if silenced_at is not None:
         row["ended_after_silence_s"] = round(ended - silenced_at, 2)
@@ -323,8 +324,8 @@ def write(results: dict[str, Any]) -> None:
                "(each starts touching the part where the last ended)."), ""]
     lines += _md_table(results["service"], [
         "scenario", "time_scale", "state", "hung", "points", "max_error_mm", "p99_error_mm",
-        "control_period_ms_p50", "control_period_ms_p99", "frames_skipped", "frames_unpaired", "wall_s",
-        "ended_after_silence_s", "reason"])
+        "control_period_ms_p50", "control_period_ms_p99", "frames_skipped", "frames_unpaired", "arm_stops",
+        "wall_s", "ended_after_silence_s", "reason"])
     (RESULTS / "real_cell.md").write_text("\n".join(lines) + "\n")
 
 

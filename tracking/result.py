@@ -29,6 +29,15 @@ class TrackingResult:
     mode_changes: int = 0
     wall_s: float = 0.0  # wall-clock time the run took
     compute_s: list[float] = field(default_factory=list, repr=False)  # tracker time per sample
+    arm_stops: list[str] = field(default_factory=list)  # why the arm stopped on its own (lease, watchdog...)
+    renewals: int = 0  # velocities re-sent only to keep their lease
+
+    def arm_stop_counts(self) -> dict[str, int]:
+        """The arm's own stops by reason: a host that let its leases lapse shows here as `lease`."""
+        counts: dict[str, int] = {}
+        for reason in self.arm_stops:
+            counts[reason] = counts.get(reason, 0) + 1
+        return counts
 
     @property
     def points_xy(self) -> np.ndarray:

@@ -52,6 +52,8 @@ def tracking_result(tracker: Tracker, collector: ResultCollector, stats: DriveSt
         mode_changes=collector.mode_changes,
         wall_s=stats.wall_s,
         compute_s=stats.compute_s,
+        arm_stops=list(stats.arm_stops),
+        renewals=stats.renewals,
     )
 
 

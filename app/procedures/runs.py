@@ -312,6 +312,8 @@ class RunManager(StreamedProcedureManager[LiveRun, TrackingResult, RunChannel]):
         if result is not None:
             figures["corrections"] = result.corrections
             figures["tracker_compute_ms_p99"] = round(result.compute_stats_ms()["p99"], 4)
+            figures["arm_stops"] = result.arm_stop_counts()  # e.g. {"lease": 3}: the host was late 3 times
+            figures["lease_renewals"] = result.renewals
         if live.truth is None and live.part is None:
             figures["errors"] = None  # an unknown part on a real cell: no truth to score against
         elif live.truth is not None and result is not None and len(result.points) >= 2:

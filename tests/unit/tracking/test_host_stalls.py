@@ -26,6 +26,7 @@ from tracking.drive import DriveStats, ForceSamples, WristSamples, drive
 from tracking.metrics import contour_errors
 from tracking.params import TrackingParams
 from tracking.result import ResultCollector
+from tracking.runner import tracking_result
 from tracking.tracker import Tracker
 from tracking.types import RunState
 from tracking.wrist_calibration import CalibrationProcedure as WristCalibration
@@ -174,6 +175,8 @@ def test_a_stall_is_a_lease_stop_the_loop_renews_and_the_run_completes_on_the_pa
     assert joystick.stalled_frames >= 3 * 39
     assert stats.arm_stops == ["lease", "lease", "lease"]  # the arm stopped itself at each stall, for its lease
     assert stats.renewals > 0
+    result = tracking_result(tracker, points, stats, calibrated=False)  # what the run's figures report
+    assert result.arm_stop_counts() == {"lease": 3} and result.renewals == stats.renewals
     for t0 in (1.4, 3.4, 5.4):  # after each stall the velocity went out again at the first frame
         assert any(t0 - 1e-9 <= t <= t0 + 0.011 for t in robot.velocities)
     assert tracker.state is RunState.COMPLETED, tracker.reason
