@@ -55,6 +55,9 @@ class SteeringMixin:
     def _seek_direction(self, s: Sample) -> tuple[float, float]:
         raise NotImplementedError
 
+    def _seek_speed(self) -> float:
+        raise NotImplementedError
+
     def _smooth_force_theta(self, s: Sample, f: float, theta: float) -> None:
         if f == 0.0:
             self._force_theta = None
@@ -81,7 +84,7 @@ class SteeringMixin:
                 est.steer(wall)
                 theta = self.theta_rad = wall
                 self.kappa_per_mm = 0.0
-                v = self.speed_mm_s = min(v, p.seek_speed)
+                v = self.speed_mm_s = min(v, self._seek_speed())
             tx, ty = math.cos(theta), math.sin(theta)
             nx, ny = ty, -tx  # outward normal: the part is on the left of counter-clockwise travel
             vn_max = 0.25 * v + 1.0
@@ -91,7 +94,7 @@ class SteeringMixin:
             gain = p.force_gain_mm_s_per_g * max(1.0, v / _FORCE_GAIN_REF_MM_S)
             vn = max(-vn_max, min(vn_max, gain * (f - p.force_target_g)))
             return Velocity(v * tx + vn * nx, v * ty + vn * ny)
-        vs = p.seek_speed
+        vs = self._seek_speed()
         if f == 0.0 and self.mode is Mode.SEEK:
             vs = max(vs, min(_DARK_SEEK_MM_S, _DARK_FRACTION * p.speed_mm_s))
         coast = self._coast_mm_s = self._coast_mm_s * _COAST_DECAY

@@ -30,6 +30,7 @@ from tracking.estimators import (
     theta_from_force,
     wrap_near,
 )
+from tracking.loop_delay import LoopDelay
 from tracking.params import ROBOT_MAX_SPEED_MM_S, TrackingParams
 from tracking.speed import speed_for_curvature
 from tracking.steering import STARTUP_SPEED_MM_S, SteeringMixin
@@ -60,6 +61,13 @@ _STOP_TIME_S = 0.1  # latency and deceleration: the arm runs on about v * this a
 # overforce clock restarts then, so that the back-off gets its full overforce_s once the host is back:
 # at x10, a 0.4 s stall with the stick pressed at 170 g was 4 s of world time, and failed the run at once.
 _HOST_AWAY_S = 0.1
+# SEEK and BACKOFF at 3 mm/s cross 0.06 mm of the force band (about 0.1 mm of bend deep) within the
+# robot's 20 ms. Where the cell's measured delay is over 30 ms (tracking/loop_delay.py) they go no faster
+# than crosses 0.06 mm within it: 1.5 mm/s at 40 ms, 1 mm/s at 60 ms. At 3 mm/s and 60 ms the tracker
+# cycled TRACK -> BACKOFF -> TRACK -> SEEK every few samples (300 corrections per 160 mm, points 0.25 mm off)
+_DESIGN_DELAY_S = 0.03
+_BAND_TRAVEL_MM = 0.06
+_MIN_SEEK_MM_S = 0.3
 _CLOSE_TURNING_RAD = _TWO_PI - math.pi / 3  # the contour may close only after most of a turn
 
 
@@ -87,6 +95,7 @@ class Tracker(SteeringMixin):
         self.estimator: TangentEstimator = make_estimator(params, self.local)
         self.normals = CentredNormals(params.normal_half_window_mm) if params.contact_normal == "centred" else None
         self.normals_rejected = 0  # samples whose every normal disagreed with their force: no point
+        self.delay = LoopDelay()  # the cell's command-to-motion delay, measured (tracking/loop_delay.py)
         self._centre = (0.0, 0.0)
         self.mode = Mode.APPROACH
         self.state = RunState.RUNNING
@@ -158,7 +167,26 @@ class Tracker(SteeringMixin):
             command = self._contact(sample, f, events)
         if self.done:  # the mode step above may have ended the run
             return Step(Halt(), events)
-        return Step(self._dedup(command), events)
+        command = self._dedup(command)
+        self._delay_sees(sample, command)
+        return Step(command, events)
+
+    def _delay_sees(self, s: Sample, command: Command | None) -> None:
+        self.delay.position(s.t_s, s.x_mm, s.y_mm)
+        if isinstance(command, Velocity):
+            self.delay.command(s.t_s, command.vx_mm_s, command.vy_mm_s)
+        elif command is not None:  # a MoveTo: its motion is no velocity to compare with
+            self.delay.forget()
+
+    def _seek_speed(self) -> float:
+        """SEEK and BACKOFF's normal speed: the params' (3 mm/s at most, sized for the robot's 20 ms),
+        and, once the cell's measured delay is longer than that design allows (a slow or loaded host,
+        a time-scaled simulator), no faster than crosses `_BAND_TRAVEL_MM` of the band within it."""
+        vs = self.params.seek_speed
+        d = self.delay.delay_s
+        if d is None or d <= _DESIGN_DELAY_S:
+            return vs
+        return min(vs, max(_MIN_SEEK_MM_S, _BAND_TRAVEL_MM / d))
 
     def abort(self, t_s: float, reason: str, state: RunState = RunState.STOPPED) -> Step:
         """End the run from outside (a user's stop, a device fault): Halt, and no more commands."""
@@ -294,6 +322,7 @@ class Tracker(SteeringMixin):
                     self.theta_rad, self.kappa_per_mm = est.update(x, y, self.s_mm, theta_bar)
             elif self.mode is Mode.TRACK:
                 self.corrections += 1
+                self.delay.estimate(t)  # an overshoot of the band: is the cell slower than designed for?
                 # off the band: too fast for here; coast on along the curve, and ramp up again lower
                 self._coast_mm_s = self.speed_mm_s
                 self.speed_mm_s *= _LOST_SPEED_FACTOR
@@ -401,7 +430,7 @@ class Tracker(SteeringMixin):
         tx, ty = math.cos(theta), math.sin(theta)
         if self.mode is Mode.TRACK:
             return Velocity(v * tx, v * ty)
-        vs = p.seek_speed
+        vs = self._seek_speed()
         if self.mode is Mode.BACKOFF:
             return self._backoff(s, f, vs)
         ux, uy = self._seek_direction(s)
