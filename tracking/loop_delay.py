@@ -11,7 +11,9 @@ TRACK -> SEEK every few samples (seen at `--time-scale 10`: 100-300 corrections 
 The estimate: the arm's displacement between consecutive samples against the commanded velocities
 integrated over the same interval shifted back by a candidate delay; the delay of least squared
 misfit wins. Only a change of command tells delays apart, so a window with too little of it (a
-constant velocity) keeps the last estimate; a MoveTo (not a velocity) empties the window. Imports
+constant velocity) keeps the last estimate; a MoveTo (not a velocity) empties the window, and the
+first velocity after it (or a run's first) starts from rest: the approach's start is such a change,
+so the tracker measures once early in the approach and touches the part already knowing. Imports
 numpy only.
 """
 
@@ -53,6 +55,8 @@ class LoopDelay:
         return self.delay_s
 
     def command(self, t_s: float, vx_mm_s: float, vy_mm_s: float) -> None:
+        if not self._commands:  # a run's first velocity, or the first after a MoveTo's arrival: from rest
+            self._commands.append((t_s - WINDOW_S - float(CANDIDATES_S[-1]), 0.0, 0.0))
         self._commands.append((t_s, vx_mm_s, vy_mm_s))
         # keep one command from before the window: it is the one in effect at the window's start
         while len(self._commands) > 1 and self._commands[1][0] < t_s - WINDOW_S - CANDIDATES_S[-1]:

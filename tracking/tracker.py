@@ -162,6 +162,8 @@ class Tracker(SteeringMixin):
         if failure:
             return self._finish(t, RunState.FAILED, failure, events)
         if self.mode is Mode.APPROACH:
+            if self._approach_origin is not None:
+                self.delay.estimate(t)  # the start from rest is in the window (at most twice a second)
             command = self._approach(sample, f, events)
         else:
             command = self._contact(sample, f, events)

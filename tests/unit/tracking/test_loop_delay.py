@@ -41,9 +41,10 @@ def test_the_delay_of_an_arm_that_reverses_is_measured(delay_s: float) -> None:
     assert d.estimate(1.0) == pytest.approx(delay_s, abs=0.011)
 
 
-def test_a_constant_velocity_says_nothing_and_a_move_forgets() -> None:
-    d = _arm(0.06, [(0.0, 10.0, 0.0)], 1.0)
-    assert d.estimate(1.0) is None  # every delay fits a constant velocity as well
+def test_the_start_from_rest_is_measured_a_constant_velocity_says_nothing_and_a_move_forgets() -> None:
+    assert _arm(0.06, [(0.3, 10.0, 0.0)], 0.9).estimate(0.9) == pytest.approx(0.06, abs=0.011)  # an approach
+    d = _arm(0.06, [(0.0, 10.0, 0.0)], 2.0)
+    assert d.estimate(2.0) is None  # the start has left the window: every delay fits as well
     d = _arm(0.06, [(0.1 * i, 3.0 if i % 2 else -3.0, 10.0) for i in range(10)], 1.0)
     d.forget()
     assert d.estimate(1.0) is None  # nothing left to measure with
