@@ -162,8 +162,8 @@ class Tracker(SteeringMixin):
         if failure:
             return self._finish(t, RunState.FAILED, failure, events)
         if self.mode is Mode.APPROACH:
-            if self._approach_origin is not None:
-                self.delay.estimate(t)  # the start from rest is in the window (at most twice a second)
+            if self._approach_origin is not None and self.delay.delay_s is None:
+                self.delay.estimate(t)  # once: the start from rest is in the window (tries twice a second)
             command = self._approach(sample, f, events)
         else:
             command = self._contact(sample, f, events)
