@@ -40,9 +40,12 @@ class LoopDelay:
         self._positions: deque[tuple[float, float, float]] = deque()
         self._commands: deque[tuple[float, float, float]] = deque()  # (from t, vx, vy)
         self._last_s = -float("inf")
+        self._moving_to = False  # a MoveTo is under way: its positions say nothing of any velocity
         self.delay_s: float | None = None
 
     def position(self, t_s: float, x_mm: float, y_mm: float) -> None:
+        if self._moving_to:
+            return
         self._positions.append((t_s, x_mm, y_mm))
         while self._positions and self._positions[0][0] < t_s - WINDOW_S:
             self._positions.popleft()
@@ -55,6 +58,7 @@ class LoopDelay:
         return self.delay_s
 
     def command(self, t_s: float, vx_mm_s: float, vy_mm_s: float) -> None:
+        self._moving_to = False
         if not self._commands:  # a run's first velocity, or the first after a MoveTo's arrival: from rest
             self._commands.append((t_s - WINDOW_S - float(CANDIDATES_S[-1]), 0.0, 0.0))
         self._commands.append((t_s, vx_mm_s, vy_mm_s))
@@ -63,9 +67,11 @@ class LoopDelay:
             self._commands.popleft()
 
     def forget(self) -> None:
-        """A motion that is not a velocity (a MoveTo): nothing before it says what the delay is."""
+        """A motion that is not a velocity (a MoveTo): nothing before it, or during it until the next
+        velocity, says what the delay is."""
         self._positions.clear()
         self._commands.clear()
+        self._moving_to = True
 
     def _estimate(self) -> None:
         p = np.asarray(self._positions)

@@ -50,6 +50,22 @@ def test_the_start_from_rest_is_measured_a_constant_velocity_says_nothing_and_a_
     assert d.estimate(1.0) is None  # nothing left to measure with
 
 
+def test_a_move_to_start_is_not_taken_for_a_velocity() -> None:
+    """A run that first moves to its start_mm: the MoveTo's 50 mm/s says nothing of the delay, and the
+    approach that follows it from rest is measured (its positions had hidden the start, once)."""
+    d = LoopDelay()
+    d.forget()  # the MoveTo, at t = 0
+    for i in range(12):
+        d.position(0.01 * i, 5.0 * i * 0.01 * 10, 0.0)  # 50 mm/s toward the start point
+    x = 6.0
+    d.command(0.12, 0.0, 5.0)  # arrived: the approach, 60 ms to take effect
+    for i in range(13, 60):
+        t = 0.01 * i
+        y = max(0.0, t - 0.12 - 0.06) * 5.0
+        d.position(t, x, y)
+    assert d.estimate(0.6) == pytest.approx(0.06, abs=0.011)
+
+
 @pytest.fixture(scope="module")
 def calibration() -> BendCalibration:
     outcome = run_calibration_virtual(config=CellConfig(seed=1))
