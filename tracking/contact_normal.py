@@ -41,12 +41,23 @@ class _Pending:
     payload: Any  # the caller's data, handed back with the normal
 
 
+# a real centre across a gap this far (in half-windows: 3.2 mm) is no pivot's: the stick was overrun
+# round a fillet at speed (6 mm on the rounded rectangle's at 100 mm/s). At 4 half-windows the random
+# parts' sharp corners at 20 mm/s came back that far too, and lost the circle they need (0.17 mm out)
+_FAR_RETURN_H = 8.0
+_ONE_SIDED_AGREE_RAD = math.radians(90.0)  # ...and it runs the way the stick was going, not back
+_PIVOT_RADII = 1.6  # ...unless the circle through it is about one point: radius under this many tip radii
+
+
 class CentredNormals:
     """Feed centres (`add`) in time order; `ready()` hands back (payload, theta) per sample, theta the
     tangent angle (tracking direction; the outward normal is (sin, -cos)), in the order added."""
 
-    def __init__(self, half_window_mm: float = 0.4, bin_mm: float = 0.1, max_wait_s: float = 1.0) -> None:
+    def __init__(
+        self, half_window_mm: float = 0.4, bin_mm: float = 0.1, max_wait_s: float = 1.0, tip_radius_mm: float = 2.5
+    ) -> None:
         self.h = half_window_mm
+        self.tip_radius_mm = tip_radius_mm
         self.bin_mm = bin_mm
         self.max_wait_s = max_wait_s
         self._bins: deque[tuple[float, float, float]] = deque()  # (path, x, y) of closed bins
@@ -126,7 +137,7 @@ class CentredNormals:
 
     def _theta_of(self, p: _Pending, hint: float, complete: bool) -> float | None:
         if complete and self._gap_near(p.path_mm):
-            theta = self._circle_theta(p)
+            theta = self._circle_theta(p, hint)
             if theta is not None:
                 return hint + math.remainder(theta - hint, 2.0 * math.pi)
         return self._theta(p.path_mm, hint)
@@ -169,12 +180,24 @@ class CentredNormals:
                 hi = mid - 1
         return bins[lo]
 
-    def _circle_theta(self, p: _Pending) -> float | None:
+    def _circle_theta(self, p: _Pending, hint: float) -> float | None:
         """The tangent at the sample's centre of the circle through the binned path at it (M) and real
         centres A and B at least h before and after it: perpendicular to the sample's centre seen from
         the circle's centre. Exact on a circle; noise along the radius at the sample moves nothing."""
         _, ax, ay = self._before(p.path_mm - self.h)
         _, bx, by = self._after(p.path_mm + self.h)
+        far = (_FAR_RETURN_H * self.h) ** 2
+        far_a = (p.x - ax) ** 2 + (p.y - ay) ** 2 > far
+        far_b = (bx - p.x) ** 2 + (by - p.y) ** 2 > far
+        theta = self._circle(p, ax, ay, bx, by, pivot_only=far_a != far_b)
+        if theta is None and far_a != far_b:
+            one = self._one_sided(p, forward=far_a)
+            # only the way the stick was going: a stick pushed back in a corner has no such chord
+            if one is not None and abs(math.remainder(one - hint, 2.0 * math.pi)) < _ONE_SIDED_AGREE_RAD:
+                return one
+        return theta
+
+    def _circle(self, p: _Pending, ax: float, ay: float, bx: float, by: float, pivot_only: bool) -> float | None:
         mx, my = self._at(p.path_mm)
         ux, uy, vx, vy = mx - ax, my - ay, bx - mx, by - my
         if math.hypot(ux, uy) < 0.5 * self.h or math.hypot(vx, vy) < 0.5 * self.h:
@@ -185,7 +208,7 @@ class CentredNormals:
         if dot <= 0.0 or cross < 0.0:
             return None
         if cross < 1e-6 * (ux * ux + uy * uy + vx * vx + vy * vy):
-            return math.atan2(by - ay, bx - ax)  # a straight line
+            return None if pivot_only else math.atan2(by - ay, bx - ax)  # a straight line
         # circumcentre of A, M, B (relative to A)
         wx, wy = bx - ax, by - ay
         d = 2.0 * (ux * wy - uy * wx)
@@ -193,7 +216,24 @@ class CentredNormals:
         cx = ax + (wy * u2 - uy * w2) / d
         cy = ay + (ux * w2 - wx * u2) / d
         nx, ny = p.x - cx, p.y - cy  # outward: the circle's centre is inside the part
+        if pivot_only and nx * nx + ny * ny > (_PIVOT_RADII * self.tip_radius_mm) ** 2:
+            return None  # a circle far wider than the tip: no pivot about one point
         return math.atan2(nx, -ny)  # the outward normal is (sin theta, -cos theta)
+
+    def _one_sided(self, p: _Pending, forward: bool) -> float | None:
+        """The chord from the sample's own centre to the first real centre at least h away on the side
+        away from a long gap: the stick came back far round (a fillet overrun at speed), no pivot about
+        one point, and a circle through so distant a centre, or a chord into the gap, turned the normal
+        ahead (0.11-0.15 mm out at the start of the rounded rectangle's fillets at 100 mm/s)."""
+        h2 = self.h * self.h
+        bins = reversed(self._bins) if not forward else iter(self._bins)
+        for path, x, y in bins:
+            if (path > p.path_mm) != forward:
+                continue
+            dx, dy = x - p.x, y - p.y
+            if dx * dx + dy * dy >= h2:
+                return math.atan2(dy, dx) if forward else math.atan2(-dy, -dx)
+        return None
 
     def _theta(self, at_mm: float, hint: float) -> float | None:
         if len(self._bins) < 2:

@@ -23,6 +23,10 @@ if TYPE_CHECKING:
 
 _BACKOFF_GAIN_PER_G = 0.02  # BACKOFF speed: the seek speed, 1.8x at 170 g (40 g above the band)
 STARTUP_SPEED_MM_S = 2.0  # until the local fit of the contour exists, the force is all there is
+# ...but a steering estimator at a high set speed crawls at this fraction of it: the first fit needs
+# 1 mm of chord, and at 2 mm/s that was 0.6 s of a 7-9 s run at --speed 100 (8 mm/s there; at 25 mm/s
+# and below nothing changes, so the hard parts' 20 mm/s start is the same)
+_STARTUP_FRACTION = 0.08
 _WALL_RAD = math.radians(40.0)  # force tangent this far right of the fit's: a wall ahead (friction tilts 17)
 _KAPPA_HOLD_S = 0.1  # the curvature that sets a steering estimator's speed is held this long
 _COAST_DECAY = 0.7  # per sample: the tangential speed kept while seeking or backing off
@@ -35,6 +39,16 @@ _DARK_SEEK_MM_S = 10.0
 _DARK_FRACTION = 0.1
 _FORCE_GAIN_REF_MM_S = 40.0  # above this speed the normal force loop's gain grows with it (issue 14)
 _FORCE_SMOOTHING = 0.5  # the force's tangent is smoothed over a few readings (+-11 deg of noise each)
+# SEEK with some force while coasting: the stick is still touching, a fraction of a millimetre out (the
+# band is 0.15-0.34 mm of bend), not clear of the part. It comes in at twice the TRACK loop's rate for
+# its force error, not at a quarter of the coasting speed: at 70 mm/s that was 18 mm/s inward, 0.5 mm a
+# latency, and every light touch on the bean's gentle curves at --speed 100 bounced to 170 g and back.
+# Only above _FORCE_GAIN_REF_MM_S: at 20 mm/s the slower pull-in let a point land inside the dovetail
+_SEEK_FORCE_LOOP = 2.0
+# a concave curvature sets the speed as this many times itself: the local fit reaches into the stretch
+# before the bend, so it under-reads one (the bean's 5.9 mm tip path read 0.05-0.064 /mm for 0.17), and
+# an under-read concave bend drives the stick into the wall ahead, saturated, with no way to know how deep
+_CONCAVE_FACTOR = 3.0
 
 
 class SteeringMixin:
@@ -106,6 +120,9 @@ class SteeringMixin:
             back = self._backoff(s, f, vs)
             return Velocity(back.vx_mm_s + coast * tx, back.vy_mm_s + coast * ty)
         vn = 0.25 * coast + 1.0  # as far in as the force loop would go
+        if f > 0.0 and p.speed_mm_s > _FORCE_GAIN_REF_MM_S:
+            gain = p.force_gain_mm_s_per_g * max(1.0, coast / _FORCE_GAIN_REF_MM_S)
+            vn = min(vn, max(1.0, _SEEK_FORCE_LOOP * gain * (p.force_target_g - f)))
         return Velocity(coast * tx - vn * ty, coast * ty + vn * tx)
 
     def _steered_speed(self) -> float:
@@ -116,7 +133,9 @@ class SteeringMixin:
         The local fit's window follows the speed, so that it always spans `fit_window_s` of travel."""
         p = self.params
         dt = self._dt_s
-        self._kappa_peak = max(abs(self.kappa_per_mm), self._kappa_peak * math.exp(-dt / _KAPPA_HOLD_S))
+        k = self.kappa_per_mm
+        k = -_CONCAVE_FACTOR * k if k < 0.0 else k
+        self._kappa_peak = max(k, self._kappa_peak * math.exp(-dt / _KAPPA_HOLD_S))
         v = speed_for_curvature(
             self._kappa_peak,
             set_speed_mm_s=p.speed_mm_s,
@@ -129,7 +148,7 @@ class SteeringMixin:
             return v
         v = min(v, self.speed_mm_s + p.speed_ramp_mm_s2 * dt)
         if self.local.fitted is None:
-            v = min(v, STARTUP_SPEED_MM_S)  # until the contour's own geometry is known
+            v = min(v, max(STARTUP_SPEED_MM_S, _STARTUP_FRACTION * p.speed_mm_s))  # until the contour is known
         elif not (self._fit_fresh and self.local.quadratic):  # a stale fit or a mere line: a guess
             v = min(v, _GUESS_SPEED_MM_S)
         self.local.window_mm = max(p.fit_window_mm, v * p.fit_window_s)

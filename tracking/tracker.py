@@ -85,7 +85,8 @@ class Tracker(SteeringMixin):
         self.tip_radius_mm = float(tip_radius_mm)
         self.local = LocalFit(params.fit_window_mm)  # tip-centre geometry: contact normals, position estimators
         self.estimator: TangentEstimator = make_estimator(params, self.local)
-        self.normals = CentredNormals(params.normal_half_window_mm) if params.contact_normal == "centred" else None
+        centred = params.contact_normal == "centred"
+        self.normals = CentredNormals(params.normal_half_window_mm, tip_radius_mm=tip_radius_mm) if centred else None
         self.normals_rejected = 0  # samples whose every normal disagreed with their force: no point
         self._centre = (0.0, 0.0)
         self.mode = Mode.APPROACH

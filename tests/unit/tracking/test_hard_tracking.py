@@ -163,3 +163,28 @@ def test_centred_normals_do_not_span_a_loss_of_contact() -> None:
         plain.add(0.01 * k, 3.0 * math.sin(a), 3.0 * (1.0 - math.cos(a)), k)
     old = dict(plain.flush(0.0))
     assert abs(old[last] - angles[last]) > math.radians(6.0) and abs(old[first] - angles[first]) > math.radians(6.0)
+
+
+def test_a_fillet_overrun_at_speed_takes_the_normal_from_the_path_behind() -> None:
+    """The rounded rectangle at 100 mm/s: centres 1 mm apart along a straight edge, contact lost where its
+    8 mm fillet begins, the stick back 6 mm round it. A circle through the last centre before the gap and
+    the first after it is no pivot's: it turned the last point's normal ~4 degrees ahead (0.11-0.15 mm
+    out). That sample takes the chord from the path behind it; the first after the gap, the path on."""
+    radius = 10.5  # the tip-centre path round the fillet
+    normals = CentredNormals(0.4)
+    got: dict[str, float | None] = {}
+    t = 0.0
+    for x in np.arange(-10.0, 0.5, 1.0):  # the edge, up to the fillet's start at x = 0
+        t += 0.01
+        normals.add(t, float(x), 0.0, f"edge{x:g}")
+        got.update(normals.ready(t, 0.0))
+    normals.break_path()
+    for s in np.arange(6.0, 12.5, 1.0):  # back on the fillet 6 mm round
+        t += 0.01
+        phi = s / radius
+        normals.add(t, radius * math.sin(phi), radius * (1.0 - math.cos(phi)), f"arc{s:g}")
+        got.update(normals.ready(t, phi))
+    got.update(normals.flush(12.0 / radius))
+    last, first = got["edge0"], got["arc6"]
+    assert last is not None and abs(last) < math.radians(1.0)
+    assert first is not None and abs(first - 6.0 / radius) < math.radians(4.0)
