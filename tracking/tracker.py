@@ -51,7 +51,6 @@ from tracking.types import (
     Velocity,
 )
 
-_TWO_PI = 2.0 * math.pi
 _ARRIVED_MM = 0.05
 _SEEK_TANGENT_FRACTION = 0.0  # SEEK/BACKOFF move along the normal only: no slip, so no friction tilt
 # in the reading that the next tangent update takes theta_bar from
