@@ -14,13 +14,15 @@ tt_curl() {
   if [ -n "$body" ]; then
     args+=(--data "$body")
   fi
-  # the token goes in on stdin (-H @-), not on curl's command line, so it does not show in `ps`
-  local auth=""
+  # the token goes in on stdin (-H @-), not on curl's command line, so it does not show in `ps`. Only
+  # then is anything piped: a curl that reads no stdin may finish before the writer runs (a loaded
+  # host), and the writer's SIGPIPE failed the pipeline (pipefail) after a good reply, silently
   if [ -n "${TOUCHTRACE_TOKEN:-}" ]; then
-    args+=(-H @-)
-    auth="Authorization: Bearer $TOUCHTRACE_TOKEN"
+    code="$(printf 'Authorization: Bearer %s\n' "$TOUCHTRACE_TOKEN" | curl "${args[@]}" -H @- "$TOUCHTRACE_URL$path")" \
+      || { rm -f "$out"; exit 1; }
+  else
+    code="$(curl "${args[@]}" "$TOUCHTRACE_URL$path")" || { rm -f "$out"; exit 1; }
   fi
-  code="$(printf '%s\n' "$auth" | curl "${args[@]}" "$TOUCHTRACE_URL$path")" || { rm -f "$out"; exit 1; }
   if [ "$code" -ge 400 ]; then
     echo "HTTP $code from $method $path:" >&2
     cat "$out" >&2; echo >&2
