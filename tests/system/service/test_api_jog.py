@@ -147,7 +147,9 @@ async def test_an_estopped_controller_refuses_the_jog(api_client: ApiClientFacto
         r = await client.post("/api/robot/jog", json={"dx_mm": 3.0})
         assert r.status_code == 409 and "ESTOP" in r.json()["detail"]
         assert true_xy(client) == before and (await client.get("/api/robot")).json()["state"] == "ESTOP"
-        await robot.reset()
+        # released as an operator does: on a loaded host the service may have reconnected meanwhile, found
+        # the controller in ESTOP and latched it (adopted), and only POST /api/reset releases that
+        assert (await client.post("/api/reset")).status_code == 200
         r = await client.post("/api/robot/jog", json={"dx_mm": 3.0})
         assert r.status_code == 200 and r.json()["outcome"] == "arrived"
 
