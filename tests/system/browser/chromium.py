@@ -16,6 +16,9 @@ CHROMIUM_ARGS = [
 ]
 
 
+EXPECT_TIMEOUT_MS = 15_000
+
+
 def launch_args() -> dict[str, Any]:
     return {"executable_path": shutil.which("chromium") or CHROMIUM, "args": CHROMIUM_ARGS, "headless": True}
 
@@ -25,8 +28,11 @@ async def dashboard_page(host: str, **page_options: Any) -> AsyncIterator[tuple[
     """The dashboard at `host` in a fresh Chromium: (page, the page's uncaught errors so far). Without
     Chromium the test skips, and fails under CI=true. `page_options` go to `new_page` (viewport, ...)."""
     require_or_skip(shutil.which("chromium") is not None, "chromium")
-    from playwright.async_api import async_playwright
+    from playwright.async_api import async_playwright, expect
 
+    # an assertion's default wait is 5 s: beside two busy processes the sign-in test took 65 s instead of
+    # 18, and a check without its own timeout failed in a loaded CI run
+    expect.set_options(timeout=EXPECT_TIMEOUT_MS)
     async with async_playwright() as pw:
         browser = await pw.chromium.launch(**launch_args())
         try:
