@@ -32,6 +32,7 @@
   // -- fetch: a 401 asks for a token; reads are retried once signed in ------------------------------------
   window.fetch = async (input, init = {}) => {
     const retry = input instanceof Request ? input.clone() : input;
+    const signInsBefore = session.signIns;
     const res = await realFetch(input, init);
     const url = apiUrl(input);
     if (!url) return res;
@@ -39,8 +40,15 @@
     const isSession = url.pathname === "/api/session";
     if (res.status === 403 && method !== "GET" && !isSession) notice(await forbiddenText(res.clone()));
     if (res.status !== 401 || isSession) return res;
+    // A 401 to a request sent before a sign-in that has since succeeded (a slow reply) says nothing of
+    // the session now: a read goes again with the cookie (through here, so a real 401 still asks), and
+    // an action is only reported refused. Asking again would bring the dialog back after a good sign-in.
+    const read = method === "GET" || method === "HEAD";
+    if (session.signIns !== signInsBefore && session.info && session.info.signed_in) {
+      return read ? window.fetch(retry, init) : res;
+    }
     askForToken();
-    if (method !== "GET" && method !== "HEAD") return res; // the caller says it was refused
+    if (!read) return res; // the caller says it was refused
     const key = url.href;
     if (!pendingReads.has(key)) {
       pendingReads.set(key, signedIn().then(() => realFetch(retry, init)).finally(() => pendingReads.delete(key)));

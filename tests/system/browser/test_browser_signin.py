@@ -6,6 +6,7 @@ is refused; with no token there is no dialog and the badge says no sign-in is ne
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 from collections.abc import AsyncIterator
 from typing import Any
@@ -109,6 +110,52 @@ async def test_operator_signs_in_watches_and_signs_out(make_settings: SettingsFa
         assert await page.evaluate("() => window.touchtraceSession.dialogShown") == before
         await page.click("#stop")
         await expect(page.locator("#run-state")).to_have_text("stopped", timeout=15_000)
+        assert not errors, errors
+
+
+async def test_a_read_refused_before_sign_in_and_answered_after_it_is_retried_without_asking_again(
+        make_settings: SettingsFactory, live_server: LiveServerFactory) -> None:
+    """A slow reply: a read sent while signed out gets its 401 only after the sign-in succeeded. The page
+    must send it again with the cookie and give the caller the real answer, not bring the dialog back."""
+    from playwright.async_api import expect
+
+    settings = make_settings()
+    token = make_token(settings, "operator", "alice")
+    async with dashboard(settings, live_server) as (page, errors):
+        dialog = page.locator("#signin")
+        await expect(dialog).to_be_visible(timeout=10_000)
+        shown = await page.evaluate("() => window.touchtraceSession.dialogShown")
+        refused_early, release = asyncio.Event(), asyncio.Event()
+        statuses: list[int] = []
+
+        async def answer_late(route: Any) -> None:
+            if refused_early.is_set():  # the page's second try
+                await route.continue_()
+                return
+            reply = await route.fetch()  # the service's own answer now, without a cookie: 401
+            statuses.append(reply.status)
+            refused_early.set()
+            await release.wait()
+            await route.fulfill(response=reply)
+
+        await page.route(lambda url: "late-probe=1" in url, answer_late)
+        read = asyncio.ensure_future(page.evaluate(
+            "async () => { const r = await fetch('/api/shapes/ellipse?late-probe=1');"
+            " return [r.status, (await r.json()).name]; }"))
+        await asyncio.wait_for(refused_early.wait(), 10)
+        await sign_in(page, token)
+        await expect(dialog).to_be_hidden(timeout=10_000)
+        await expect(page.locator("#session-badge")).to_have_text("alice · operator")
+        release.set()
+        try:
+            status, name = await asyncio.wait_for(read, 15)
+        except TimeoutError:
+            shown_now = await page.evaluate("() => window.touchtraceSession.dialogShown")
+            pytest.fail(f"the read never came back; the dialog was shown {shown_now - shown} more time(s)")
+        assert statuses == [401]
+        assert (status, name) == (200, "ellipse")
+        await expect(dialog).to_be_hidden()
+        assert await page.evaluate("() => window.touchtraceSession.dialogShown") == shown
         assert not errors, errors
 
 

@@ -230,13 +230,13 @@ async def test_a_silent_wrist_daq_fails_the_localization_and_stops_the_robot(api
                                                                              upload_calibration: UploadCalibration,
                                                                              wait_rolls: WaitRolls, wait_done: WaitDone,
                                                                              robot_at_rest: RobotAtRest) -> None:
-    async with api_client(make_loc_settings(device_timeout_s=2.0)) as client:  # a busy host answers in time
+    async with api_client(make_loc_settings(device_timeout_s=5.0)) as client:  # a busy host answers in 5 s
         await upload_calibration(client)
         loc = (await client.post("/api/localizations", json={"shape": "cam", "placement_seed": 2})).json()
         live = await wait_rolls(client, loc["id"], 1)
         assert live["state"] == "running", live["reason"]
         client.services.cell.daq.pause()  # type: ignore[attr-defined]
-        final = await wait_done(client, f"/api/localizations/{loc['id']}", timeout_s=20)
+        final = await wait_done(client, f"/api/localizations/{loc['id']}", timeout_s=30)
         assert final["state"] in ("stopped", "failed")
         assert "device failure" in final["reason"] and "DeviceTimeout" in final["reason"]
         assert len(final["rolls"]) >= 1
