@@ -29,6 +29,8 @@ EVERY_S = 0.5  # at most one estimate per this much robot time (0.1-0.2 ms of nu
 MIN_SAMPLES = 20
 _DISTINCT = 0.6  # the best misfit must be this far below the median candidate's, or the window says nothing
 _SMOOTHING = 0.5
+# commands reach back this far: the oldest sample in the window, shifted back by the longest candidate
+_COMMANDS_S = WINDOW_S + float(CANDIDATES_S[-1])
 
 
 class LoopDelay:
@@ -60,10 +62,10 @@ class LoopDelay:
     def command(self, t_s: float, vx_mm_s: float, vy_mm_s: float) -> None:
         self._moving_to = False
         if not self._commands:  # a run's first velocity, or the first after a MoveTo's arrival: from rest
-            self._commands.append((t_s - WINDOW_S - float(CANDIDATES_S[-1]), 0.0, 0.0))
+            self._commands.append((t_s - _COMMANDS_S, 0.0, 0.0))
         self._commands.append((t_s, vx_mm_s, vy_mm_s))
         # keep one command from before the window: it is the one in effect at the window's start
-        while len(self._commands) > 1 and self._commands[1][0] < t_s - WINDOW_S - CANDIDATES_S[-1]:
+        while len(self._commands) > 1 and self._commands[1][0] < t_s - _COMMANDS_S:
             self._commands.popleft()
 
     def forget(self) -> None:
@@ -86,10 +88,9 @@ class LoopDelay:
         dt = np.where(before, 0.0, t - tc[j])
         x = cum[j, 0] + c[j, 1] * dt
         y = cum[j, 1] + c[j, 2] * dt
-        ok = ~before[:, 1:] & ~before[:, :-1]
-        if not ok.all(axis=0).any():
+        keep = (~before[:, 1:] & ~before[:, :-1]).all(axis=0)  # sample intervals every candidate can predict
+        if not keep.any():
             return
-        keep = ok.all(axis=0)  # sample intervals every candidate can predict
         ex = np.diff(x, axis=1)[:, keep] - np.diff(p[:, 1])[keep]
         ey = np.diff(y, axis=1)[:, keep] - np.diff(p[:, 2])[keep]
         misfit = (ex * ex + ey * ey).sum(axis=1)
