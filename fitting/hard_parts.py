@@ -41,7 +41,8 @@ def v_notch(a: Vertex, b: Vertex, angle_deg: float, depth_mm: float, bottom_mm: 
     m = np.array(a[:2]) + at * length * d
     half = depth_mm * math.tan(math.radians(angle_deg) / 2)
     p1, q, p2 = m - half * d, m + depth_mm * inward, m + half * d
-    return [(*p1, mouth_mm), (*q, bottom_mm), (*p2, mouth_mm)]
+    return [(float(p1[0]), float(p1[1]), mouth_mm), (float(q[0]), float(q[1]), bottom_mm),
+            (float(p2[0]), float(p2[1]), mouth_mm)]
 
 
 def slot(a: Vertex, b: Vertex, width_mm: float, depth_mm: float, bottom_mm: float, mouth_mm: float,

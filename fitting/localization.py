@@ -177,7 +177,8 @@ class LengthErrorModel:
         readings = np.diag(np.nan_to_num(np.square(se))) + self.calibration_sigma_mm**2 * self._kernel(
             dd[:, None], dd[None, :])
         per_roll = np.diag([self.roll_sigma_mm(o.length_mm) ** 2 for o in observations])
-        return a @ readings @ a.T + per_roll
+        cov: Array = a @ readings @ a.T + per_roll
+        return cov
 
 
 @dataclass(frozen=True)

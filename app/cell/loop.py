@@ -154,7 +154,8 @@ class CellLoop:
             self._jobs.discard(job)
             raise CellLoopError(f"{self.name} is closed") from None
         try:
-            return await asyncio.shield(job.outcome)
+            result: T = await asyncio.shield(job.outcome)
+            return result
         except asyncio.CancelledError:
             task = asyncio.current_task()
             if job.outcome.cancelled() and task is not None and not task.cancelling():
