@@ -6,6 +6,7 @@ Also: the 422s, a shapeless run in simulation (the placed part is its truth), an
 from __future__ import annotations
 
 import asyncio
+import os
 import sqlite3
 import subprocess
 import time
@@ -102,6 +103,37 @@ async def test_a_run_of_an_unknown_part_on_a_real_cell_traces_it(real_cell: dict
         fit = await wait_for_fit(client, r.json()["id"])
         assert fit["state"] == "done", fit["error"]
         assert fit["zero_set_mm"], fit  # a zero set, fitted without any truth
+
+
+def freeze_this_process(seconds: float) -> None:
+    """SIGSTOP this whole process (the service, every thread) for `seconds`, from a child that wakes it."""
+    pid = os.getpid()
+    waker = subprocess.Popen(["sh", "-c", f"kill -STOP {pid}; sleep {seconds}; kill -CONT {pid}"])
+    assert waker.wait(timeout=seconds + 30) == 0
+
+
+@pytest.mark.asyncio
+async def test_a_service_stalled_longer_than_a_second_keeps_its_frame_times(
+        real_cell: dict[str, Any], api_client: ApiClientFactory, make_settings: SettingsFactory,
+        wait_for_state: WaitForState, wait_for_points: WaitForPoints) -> None:
+    # The simulator (its own process) goes on sending frames while the service is stopped; they wait in
+    # the pty and arrive at once. A stall over the sensor line's silence limit (1 s) once made the frame
+    # clock start afresh, so the backlog and the next 2 s of frames were paired with positions up to
+    # 0.6 s old: points 3 mm off. The controller's lease stops the arm; the run carries on.
+    async with api_client(make_settings(**real_cell)) as client:
+        await calibrate(client)
+        r = await client.post("/api/runs", json={"speed_mm_s": 20, "start_mm": BELOW, "approach_deg": 90})
+        assert r.status_code == 201, r.text
+        run_id = r.json()["id"]
+        status = await wait_for_points(client, run_id, 300, timeout_s=60)  # tracking, in contact
+        assert status["state"] == "running", status["reason"]
+        freeze_this_process(1.5)
+        final = await wait_for_state(client, run_id, timeout_s=120)
+        assert final["state"] == "completed", final["reason"]
+        xy = np.array([[p["x_mm"], p["y_mm"]] for p in (await client.get(f"/api/runs/{run_id}/points")).json()])
+        errors = contour_errors(xy, CIRCLE.curve)
+        assert errors["max_error_mm"] <= TOLERANCE_MM, {k: errors[k] for k in ("max_error_mm", "p99_error_mm", "worst_xy_mm")}
+        assert errors["coverage_gap_mm"] < 5.0, errors
 
 
 @pytest.mark.asyncio

@@ -1,10 +1,11 @@
 """drivers/frame_times: when a periodic sensor took each frame, from its seq and its arrival time.
 Outcomes against the true sampling instants: a jittery line, a host stall whose frames all arrive
-late at once, a long silence, a restarted sensor, and a sensor that is not periodic."""
+late at once, a stall longer than the silence limit, a paused sensor, a restarted sensor, and a sensor that is not periodic."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from drivers.frame_times import SEQ_MODULO, FrameTimes
 
@@ -39,20 +40,53 @@ def test_a_stall_whose_frames_arrive_together_is_bridged() -> None:
     assert np.abs(err[3150:]).max() < 0.001
 
 
-def test_a_long_silence_or_a_restarted_sensor_starts_afresh() -> None:
+def arrivals_at(period_s: float, n: int, *, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    taken = 50.0 + period_s * np.arange(n)
+    return taken, taken + 0.0002 + rng.exponential(0.002, n)
+
+
+@pytest.mark.parametrize("period_s", [PERIOD_S, 0.01])  # the simulator at --time-scale 10; a sensor at 100 Hz
+def test_a_host_stall_longer_than_the_silence_limit_is_bridged(period_s: float) -> None:
+    n = round(6.0 / period_s)
+    taken, arrived = arrivals_at(period_s, n, seed=4)
+    start = round(3.0 / period_s)
+    stall = slice(start, start + round(1.2 / period_s))  # 1.2 s the host could not read (> max_silence_s)
+    backlog = stall.stop - stall.start
+    arrived[stall] = arrived[stall.stop - 1] + 2e-5 * np.arange(backlog)  # then read at once, 20 us a frame
+    ft = FrameTimes()
+    est = np.array([ft.taken_at(k % SEQ_MODULO, float(a)) for k, a in enumerate(arrived)])
+    err = est - taken
+    assert ft.bridged == 1
+    assert np.abs(err[stall]).max() < 0.001  # each backlog frame at its own instant (arrivals: up to 1.2 s late)
+    assert np.abs(err[stall.stop:]).max() < 0.001  # and the frames after it
+    assert np.all(est <= arrived + 1e-12)
+
+
+def test_a_silence_whose_frames_do_not_catch_up_starts_afresh() -> None:
+    # The line went quiet for 5 s and its seq went on from where it was (a sensor that paused): the model
+    # places the next frames 5 s early, their lag does not shrink as a backlog's would, and it gives up.
     _, arrived = arrivals(1000, seed=2)
     ft = FrameTimes()
     for k, a in enumerate(arrived):
         ft.taken_at(k, float(a))
     assert ft.period_s is not None and abs(ft.period_s - PERIOD_S) < 1e-6
-    later = float(arrived[-1]) + 5.0  # the line was closed for 5 s: seq may have wrapped unseen
-    assert ft.taken_at(999 + 10, later) == later  # no model across the silence: the arrival itself
-    assert ft.period_s is None
-    ft2 = FrameTimes()
-    for k, a in enumerate(arrived):
-        ft2.taken_at(k, float(a))
-    assert ft2.taken_at(0, float(arrived[-1]) + 0.001) == float(arrived[-1]) + 0.001  # seq went back: a restart
-    assert ft2.period_s is None
+    _, after = arrivals(200, seed=5, t0_s=float(arrived[-1]) + 5.0)
+    est = np.array([ft.taken_at(1000 + k, float(a)) for k, a in enumerate(after)])
+    given_up = ft.min_frames + 1  # late frames allowed after a silence, before they must have caught up
+    assert ft.bridged == 1 and ft.period_s is None
+    assert np.array_equal(est[given_up:], after[given_up:])  # no model any more: the arrivals themselves
+
+
+def test_a_restarted_sensor_starts_afresh() -> None:
+    _, arrived = arrivals(1000, seed=2)
+    for seq, silence_s in ((999 + 5000, 1.5), (0, 0.001), (999, 0.001)):  # ahead of the clock; back; repeated
+        ft = FrameTimes()
+        for k, a in enumerate(arrived):
+            ft.taken_at(k, float(a))
+        later = float(arrived[-1]) + silence_s
+        assert ft.taken_at(seq, later) == later, seq  # no model across a restart: the arrival itself
+        assert ft.period_s is None and ft.bridged == 0
 
 
 def test_a_sensor_that_is_not_periodic_falls_back_to_arrival_times() -> None:
