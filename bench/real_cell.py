@@ -11,7 +11,7 @@ A. Pairing, before/after (in-process simulated cell, the real drivers, the truth
 B. The service, as a lab runs it: `touchtrace sim --shape circle` as one process and
    `touchtrace serve --hardware real` pointed at it as another, runs one after the other (each starts
    where the last ended, touching the part): quiet; the service frozen 3 x 0.4 s (SIGSTOP/SIGCONT of
-   its process) during each run; two CPU-bound processes beside it; the simulator at --time-scale 10
+   its process) during each run, and once for 1.5 s (over the sensor line's 1 s silence limit); two CPU-bound processes beside it; the simulator at --time-scale 10
    (the service learns the rate from the controller clock); and a controller that goes silent
    (SIGSTOP of the simulator) mid-run, which must end the run failed within a few seconds. Each run's
    points are scored against the true part. The bend calibration is the simulated stick's own curve,
@@ -211,6 +211,11 @@ class Api:
         return np.array([[p["x_mm"], p["y_mm"]] for p in rows], dtype=float).reshape(-1, 2)
 
 
+# The service stopped (SIGSTOP) for so long, after so many points: short stalls, and one over the sensor
+# line's silence limit (1 s), whose backlog the frame-time model must bridge.
+FREEZES = {"frozen 3 x 0.4 s": (0.4, (1, 60, 120)), "frozen 1 x 1.5 s": (1.5, (60,))}
+
+
 def _freeze(pid: int, seconds: float) -> None:
     os.kill(pid, signal.SIGSTOP)
     time.sleep(seconds)  # the freeze itself
@@ -221,11 +226,12 @@ async def one_run(api: Api, procs: Processes, scenario: str, length_mm: float) -
     t0 = time.monotonic()
     run_id = await api.start_run(length_mm)
     silenced_at = None
-    if scenario == "frozen 3 x 0.4 s":
+    if scenario in FREEZES:
         assert procs.service is not None
-        for n in (1, 60, 120):
+        seconds, at_points = FREEZES[scenario]
+        for n in at_points:
             await api.wait_points(run_id, n)
-            await asyncio.to_thread(_freeze, procs.service.pid, 0.4)
+            await asyncio.to_thread(_freeze, procs.service.pid, seconds)
     if scenario == "controller silent":
         assert procs.sim is not None
         await api.wait_points(run_id, 30)
@@ -261,11 +267,12 @@ async def service_runs(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any
     hellos: dict[str, Any] = {}
     length = 40.0 if quick else 80.0
     plans = [
-        (1.0, [("quiet", 0), ("quiet (consecutive)", 0), ("frozen 3 x 0.4 s", 0), ("2 CPU hogs", 2),
-               ("controller silent", 0)]),
+        (1.0, [("quiet", 0), ("quiet (consecutive)", 0), ("frozen 3 x 0.4 s", 0), ("frozen 1 x 1.5 s", 0),
+               ("2 CPU hogs", 2), ("controller silent", 0)]),
         # x10 runs vary from run to run (the host's jitter is a tenth of the world's time budget): each
         # is repeated, so that one lucky run cannot stand for the claim
-        (10.0, [(f"time scale 10{kind} #{k}", 0) for kind in ("", ", frozen 3 x 0.4 s") for k in (1, 2, 3)]),
+        (10.0, [(f"time scale 10{kind} #{k}", 0)
+                for kind in ("", ", frozen 3 x 0.4 s", ", frozen 1 x 1.5 s") for k in (1, 2, 3)]),
     ]
     for time_scale, scenarios in plans:
         with tempfile.TemporaryDirectory() as tmp:
@@ -278,7 +285,7 @@ async def service_runs(quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any
                                               "time_scale": health["devices"].get("time_scale")}
                 await api.calibrate()
                 for scenario, hogs in scenarios:
-                    kind = "frozen 3 x 0.4 s" if "frozen" in scenario else scenario
+                    kind = next((f for f in FREEZES if f in scenario), scenario)
                     with cpu_hogs(hogs):
                         row = await one_run(api, procs, kind, length * (2 if time_scale > 1 else 1))
                     row.update(scenario=scenario, time_scale=time_scale, cpu_hogs=hogs)

@@ -25,6 +25,7 @@ from drivers.adept_codec import (
     parse_status,
 )
 from drivers.capture import SessionRecorder
+from drivers.deadlines import device_timeout
 from drivers.errors import (
     AdeptBusy,
     DeviceDisconnected,
@@ -198,7 +199,7 @@ class AdeptClient:
         """Send one line and read one reply line; on any failure the connection is dropped."""
         assert self._reader is not None and self._writer is not None
         try:
-            async with asyncio.timeout(self.timeout_s):
+            async with device_timeout(self.timeout_s):
                 self._writer.write(line)
                 await self._writer.drain()
                 reply = await self._reader.readline()

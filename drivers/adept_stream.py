@@ -33,6 +33,7 @@ from drivers.adept_codec11 import (
     parse_stream_header,
     parse_stream_line,
 )
+from drivers.deadlines import device_timeout
 from drivers.errors import (
     AdeptBusy,
     DeviceDisconnected,
@@ -167,7 +168,7 @@ class AdeptStream:
         if predicate is not None and latest is not None and predicate(latest):
             return latest
         try:
-            async with asyncio.timeout(timeout_s):
+            async with device_timeout(timeout_s):
                 while True:
                     self._raise_failure()
                     await self._new.wait()
@@ -268,7 +269,7 @@ class AdeptStream:
         loop = asyncio.get_running_loop()
         while True:
             try:
-                async with asyncio.timeout(self.line_timeout_s):
+                async with device_timeout(self.line_timeout_s):
                     line = await self._reader.readline()
             except TimeoutError:
                 raise DeviceTimeout(f"no stream line from {self.address} within {self.line_timeout_s:g} s") from None

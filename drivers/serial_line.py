@@ -23,6 +23,7 @@ import serial
 import serial_asyncio
 
 from drivers.capture import SessionRecorder
+from drivers.deadlines import device_timeout, device_timeout_at
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 from drivers.line_codec import StreamCounters
 
@@ -190,7 +191,7 @@ class SerialLineClient(Generic[ReadingT]):
             self._raise_if_down()
             self._frame_event.clear()
             try:
-                async with asyncio.timeout_at(deadline):
+                async with device_timeout_at(deadline):
                     await self._frame_event.wait()
             except TimeoutError:
                 raise DeviceTimeout(
@@ -221,7 +222,7 @@ class SerialLineClient(Generic[ReadingT]):
             reply_future: asyncio.Future[tuple[_Reply, ReadingT | None]] = asyncio.get_running_loop().create_future()
             self._reply = reply_future
             try:
-                async with asyncio.timeout(self.reply_timeout_s):
+                async with device_timeout(self.reply_timeout_s):
                     self._writer.write(line)
                     await self._writer.drain()
                     reply, before = await reply_future

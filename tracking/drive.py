@@ -28,7 +28,7 @@ position stream pairs each frame with the position at the frame's time (`ForceSa
 that cannot be paired is counted (`DriveStats.unpaired`) and not fed.
 
 May import tracking.types, tracking.guards, tracking.jaw_motion's sample type,
-drivers.interfaces and drivers.errors.
+drivers.interfaces, drivers.errors and drivers.deadlines (device timeouts that forgive a host stall).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Protocol, TypeVar
 
+from drivers.deadlines import device_timeout
 from drivers.errors import (
     CommandRefused,
     DeviceError,
@@ -147,7 +148,7 @@ def bounded(awaitable: Awaitable[T], timeout_s: float | None, what: str) -> Awai
 
 async def _bounded(awaitable: Awaitable[T], timeout_s: float, what: str) -> T:
     try:
-        async with asyncio.timeout(timeout_s):
+        async with device_timeout(timeout_s):  # a host stall past it is not the device's silence
             return await awaitable
     except TimeoutError:
         raise DeviceTimeout(f"{what} within {timeout_s:g} s") from None

@@ -119,8 +119,10 @@ async def test_a_service_stalled_longer_than_a_second_keeps_its_frame_times(
     # The simulator (its own process) goes on sending frames while the service is stopped; they wait in
     # the pty and arrive at once. A stall over the sensor line's silence limit (1 s) once made the frame
     # clock start afresh, so the backlog and the next 2 s of frames were paired with positions up to
-    # 0.6 s old: points 3 mm off. The controller's lease stops the arm; the run carries on.
-    async with api_client(make_settings(**real_cell)) as client:
+    # 0.6 s old: points 3 mm off. And every device wait whose deadline the stall spanned failed "no reply
+    # within 1 s" although the reply was waiting unread (drivers/deadlines.py): the lab's 1 s timeout here.
+    # The controller's lease stops the arm; the run carries on.
+    async with api_client(make_settings(**real_cell, device_timeout_s=1.0)) as client:
         await calibrate(client)
         r = await client.post("/api/runs", json={"speed_mm_s": 20, "start_mm": BELOW, "approach_deg": 90})
         assert r.status_code == 201, r.text
