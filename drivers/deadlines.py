@@ -51,7 +51,8 @@ class DeviceDeadline:
             self._handle.cancel()
             self._handle = None
         assert self._task is not None
-        if self._expired and exc_type is asyncio.CancelledError and self._task.uncancel() <= self._cancelling:
+        # as asyncio.timeout: our cancel is taken back; a cancel from outside as well stays a cancel
+        if self._expired and self._task.uncancel() <= self._cancelling and exc_type is asyncio.CancelledError:
             raise TimeoutError from exc
 
     def _arm(self, when: float) -> None:
