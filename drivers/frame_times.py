@@ -138,8 +138,9 @@ class FrameTimes:
         elif old is None:  # arrivals that do not advance: no periodic sensor to model
             self._period_s = 0.0
         period = self._period_s
+        assert period is not None  # set above whenever there was no model yet
         n = min(self.envelope, len(k))
-        if period is None or not n:
+        if not n:  # every frame kept is late: the offset stays as it was
             return
         offset = float(np.min(t[-n:] - k[-n:] * period))
         if old and math.isfinite(self._offset):
@@ -157,7 +158,8 @@ def lower_envelope_slope(k: np.ndarray, t: np.ndarray, blocks: int = 64) -> floa
     That is the edge of their lower convex hull above their median k: the line that fits the least
     delayed frames, which no frame can lie below (latency only adds). Frames late after a stall lie
     above it and do not tilt it, as they tilt a least-squares line. The hull is taken over block
-    minima (`blocks` of them) so that a refit costs O(n) in numpy, not O(n) in Python.
+    minima (`blocks` of them, found in numpy), so that its Python loop runs over `blocks` points, not
+    over every frame.
     """
     n = len(k)
     if n < 2 or k[-1] <= k[0]:

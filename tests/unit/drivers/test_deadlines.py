@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import time
+from contextlib import AbstractAsyncContextManager
+from typing import Any
 
 import pytest
 
@@ -16,13 +18,13 @@ def stall_host(seconds: float) -> None:
     time.sleep(seconds)
 
 
-async def answer_during_a_stall(timeout: object) -> str:
+async def answer_during_a_stall(timeout: AbstractAsyncContextManager[Any]) -> str:
     """A device that answers 0.1 s into a 1.5 s host stall that spans the 1 s deadline."""
     loop = asyncio.get_running_loop()
     reply: asyncio.Future[str] = loop.create_future()
     loop.call_later(0.05, stall_host, 1.5)
     loop.call_later(0.1, reply.set_result, "OK")  # due during the stall: it runs when the host resumes
-    async with timeout:  # type: ignore[attr-defined]
+    async with timeout:
         return await reply
 
 
