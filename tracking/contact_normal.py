@@ -11,8 +11,8 @@ it (path length along binned centres): exact on any circular arc whatever h, sin
 symmetric arc is parallel to its middle tangent; at a jump of curvature (a line meeting a fillet) it
 is off by at most half the turn within h. So an output point waits until the centre has gone h past
 it: a delay of h / v (0.4 mm: 20 ms at 20 mm/s). A sample that has waited `max_wait_s` (the stick
-stuck in a corner) or is still waiting at the end of the run is placed with the chord from h before
-it to the newest centre.
+stuck in a corner) is placed with the chord from h before it to the newest centre; one still waiting
+at the end of the run, or with no path about it (a first contact that only pressed in), is not placed.
 
 Where contact was lost (`break_path`, a sharp convex corner overrun) the centre path has a gap: the
 stick left the offset curve and met it again further round. A chord interpolated into the gap runs
@@ -46,6 +46,14 @@ class _Pending:
 # parts' sharp corners at 20 mm/s came back that far too, and lost the circle they need (0.17 mm out)
 _FAR_RETURN_H = 8.0
 _ONE_SIDED_AGREE_RAD = math.radians(90.0)  # ...and it runs the way the stick was going, not back
+# A window's chord against the path it spans: on the outline about 1 (0.99 round a 3 mm centre circle),
+# but a first contact that pressed in and backed off in place (x10) binned 0.5 mm of path within
+# 0.16 mm, its noise, and the chord's normal was 17 degrees off: the first point 0.11 mm out
+_MIN_CHORD_OF_PATH = 0.6
+# A sample's centre lies within 0.19 mm of the binned path at its own path length on every part at
+# 20-100 mm/s. Pressed in and backed off at x10 before the stick moved on, the path there had folded
+# (noise binned as length): a sample 0.33 mm from its place took a circle's normal 18 degrees off
+_OFF_PATH_H = 0.625
 _PIVOT_RADII = 1.6  # ...unless the circle through it is about one point: radius under this many tip radii
 
 
@@ -127,15 +135,20 @@ class CentredNormals:
         return out
 
     def flush(self, theta_hint: float) -> list[tuple[Any, float | None]]:
-        """Every waiting sample, one-sided where the path ends (the run is over)."""
+        """Every waiting sample (the run is over): None for those the path never went h past. A chord
+        ending at the path's end ends at a sample's own centre, and a noisy last centre (0.06 mm off)
+        tilted the last point's normal 12 degrees: 0.10 mm out. The last h of path gives no points."""
         if self._open[2]:
             self._close()
-        out = [(p.payload, self._theta_of(p, theta_hint, self._path >= p.path_mm + self.h))
+        out = [(p.payload, self._theta_of(p, theta_hint, True) if self._path >= p.path_mm + self.h else None)
                for p in self._pending]
         self._pending.clear()
         return out
 
     def _theta_of(self, p: _Pending, hint: float, complete: bool) -> float | None:
+        mx, my = self._at(p.path_mm)
+        if (p.x - mx) ** 2 + (p.y - my) ** 2 > (_OFF_PATH_H * self.h) ** 2:
+            return None  # the sample is not where the path says: the path went back and forth through it
         if complete and self._gap_near(p.path_mm):
             theta = self._circle_theta(p, hint)
             if theta is not None:
@@ -238,11 +251,15 @@ class CentredNormals:
     def _theta(self, at_mm: float, hint: float) -> float | None:
         if len(self._bins) < 2:
             return None
-        ax, ay = self._at(at_mm - self.h)
-        bx, by = self._at(at_mm + self.h)
+        lo, hi = max(at_mm - self.h, self._bins[0][0]), min(at_mm + self.h, self._bins[-1][0])
+        ax, ay = self._at(lo)
+        bx, by = self._at(hi)
         dx, dy = bx - ax, by - ay
-        if dx * dx + dy * dy < (0.25 * self.h) ** 2:
-            return None  # the path barely moved: no direction
+        chord2 = dx * dx + dy * dy
+        if chord2 < (0.25 * self.h) ** 2 or hi - lo < self.h:
+            return None  # the path barely moved, or has not h of it about the sample yet: no direction
+        if chord2 < (_MIN_CHORD_OF_PATH * (hi - lo)) ** 2:
+            return None  # the path wandered where it was (presses and back-offs): its noise, no tangent
         theta = math.atan2(dy, dx)
         return hint + math.remainder(theta - hint, 2.0 * math.pi)
 

@@ -85,6 +85,7 @@ class Tracker(LimitsMixin, SteeringMixin):
         centred = params.contact_normal == "centred"
         self.normals = CentredNormals(params.normal_half_window_mm, tip_radius_mm=tip_radius_mm) if centred else None
         self.normals_rejected = 0  # samples whose every normal disagreed with their force: no point
+        self.normals_unknown = 0  # samples with no centre path along the outline about them: no point
         self.delay = LoopDelay()  # the cell's command-to-motion delay, measured (tracking/loop_delay.py)
         self._centre = (0.0, 0.0)
         self.mode = Mode.APPROACH
@@ -311,18 +312,21 @@ class Tracker(LimitsMixin, SteeringMixin):
 
     def _place(self, s: Sample, local: tuple[float, float] | None, events: list[Event]) -> None:
         """Output this sample's contact point now, or (centred normals) once the path is known past it."""
-        fallback = self._normal_theta(local)
         if self.normals is None:
-            if fallback is not None:
-                events.append(self._contact_point(s, fallback, self._delta, self.mode))
+            theta = self._normal_theta(local)
+            if theta is not None:
+                events.append(self._contact_point(s, theta, self._delta, self.mode))
             return
-        self.normals.add(s.t_s, *self._centre, (s, self._delta, self.mode, fallback))
+        self.normals.add(s.t_s, *self._centre, (s, self._delta, self.mode))
         self._emit_ready(self.normals.ready(s.t_s, self._geometry_theta), events)
 
     def _emit_ready(self, ready: list[tuple[Any, float | None]], events: list[Event]) -> None:
-        for (s, delta, mode, fallback), chord in ready:
-            theta = chord if chord is not None else fallback
+        for (s, delta, mode), theta in ready:
             if theta is None:
+                # no path along the outline around it yet: a first contact that has only pressed in and
+                # backed off. The causal fit's heading there is the first force's direction, noise and
+                # friction (17 degrees off at x10 put a first point 0.11 mm out): no point rather than that
+                self.normals_unknown += 1
                 continue
             if not agrees_with_force(theta, s.fx_g, s.fy_g):
                 self.normals_rejected += 1  # no point rather than one up to 2 tip radii off

@@ -2,7 +2,8 @@
 it replaced gave: a tracking run, the bend calibration, the wrist calibration and a localization trial
 on a late, stalling host. The expected digests were computed by the code before the change; the
 tracking run's were taken again after the tracker's centred contact normals and force-led backoff
-(the hard-parts change), which alone moved it.
+(the hard-parts change), which alone moved it, and again when the samples in the last 0.4 mm of the
+run's path stopped giving points (its last 3: same motion, same times).
 
 Bit for bit but for the tracking run's coordinates: those go through the local fits' linear algebra,
 whose last bits depend on the BLAS kernel the CPU picks (an AVX2 machine's points differ by 1-2e-10 mm
@@ -36,14 +37,14 @@ from virtual.tracking import run_calibration_virtual, run_virtual
 from virtual.trials import run_trial
 
 EXPECTED: dict[str, Any] = {
-    "track": ["completed", "length limit of 80 mm reached", 23.650000000000002, 542, "6ad4e6a9927a7bde"],
+    "track": ["completed", "length limit of 80 mm reached", 23.650000000000002, 539, "400fdd28135ccc30"],
     "bend": ["completed", "22 points from 23 to 150 g", 20.92, "5a170c8cd731aaa3"],
     "wrist": "1e367bfe83de6ed0",
     "trial": ["completed", 2, 78.75, "197c84f522b73435"],
 }
 # the tracking run's x, y, raw x, raw y: their sums, then their sums weighted by i / (n - 1) (see above)
-TRACK_MOMENTS_MM = [208542.63655017, -21391.261198253, 208542.63655017, -21391.261198253,
-                    107940.345706022, -10451.95993229, 107940.345706022, -10451.95993229]
+TRACK_MOMENTS_MM = [207272.295982106, -21298.342440986, 207272.295982106, -21298.342440986,
+                    107267.180581947, -10416.978125897, 107267.180581947, -10416.978125897]
 MOMENTS_TOLERANCE_MM = 1e-6
 
 

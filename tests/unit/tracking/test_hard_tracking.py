@@ -151,11 +151,13 @@ def test_centred_normals_do_not_span_a_loss_of_contact() -> None:
     (Its residue here, ~2 degrees, is the 0.2 mm bins' averaging of two samples, not the gap.)"""
     got, angles = _corner_with_a_gap(CentredNormals(0.4), 3.0, 0.2)
     assert sorted(got) == list(range(len(angles)))
-    err = [abs(got[k] - angles[k]) for k in range(len(angles))]
+    none = [k for k, v in got.items() if v is None]  # the path never went h (0.4 mm: 2-3 samples) past them
+    assert 2 <= len(none) <= 3 and none == list(range(len(angles) - len(none), len(angles)))
+    err = {k: abs(v - angles[k]) for k, v in got.items() if v is not None}
     edge = [k for k in range(1, len(angles)) if angles[k] - angles[k - 1] > 0.2]
     last, first = edge[0] - 1, edge[0]  # the last centre before the gap, the first after it
     assert err[last] < math.radians(3.0) and err[first] < math.radians(3.0)
-    inner = [e for k, e in enumerate(err) if 3 <= k < len(angles) - 3]  # the path's own ends are one-sided
+    inner = [e for k, e in err.items() if 3 <= k]  # the path's start is one-sided
     assert max(inner) < math.radians(3.0)
     # without the break the chord runs into the gap: the error this fixes
     plain = CentredNormals(0.4)

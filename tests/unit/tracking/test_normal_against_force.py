@@ -38,7 +38,28 @@ def test_a_recorded_run_whose_path_ran_backwards_places_no_point_off_the_part(tr
     xy = np.array([(p.x_mm, p.y_mm) for p in points])
     errors = np.abs(get_builtin(session["part"]).curve.project(xy).signed_distance_mm)
     assert errors.max() <= 0.1, f"worst point {errors.max():.3f} mm off the part"
-    assert tracker.normals_rejected >= 1  # the backwards chords were seen and left out
+    # the backwards chords were seen and left out: by the force (before the first-contact rules), now by
+    # the rules that no path along the outline is there yet (a path that ran back folds on itself)
+    assert tracker.normals_rejected + tracker.normals_unknown >= 1
+
+
+SESSIONS = Path(__file__).resolve().parents[2] / "sessions"
+FIRST_CONTACTS = ["x10_first_contact_pressed_in_place.json", "x10_first_contact_bounce.json",
+                  "x10_first_contact_folded_path.json", "x10_first_contact_loaded_long_bounce.json"]
+
+
+@pytest.mark.parametrize("name", FIRST_CONTACTS)
+def test_a_first_contact_that_only_pressed_in_places_no_point_off_the_part(name: str,
+                                                                          true_bend: BendCalibration) -> None:
+    """Recorded x10 runs whose first contact pressed in, backed off and pressed again before the stick
+    moved on: points 0.10-0.32 mm off from normals taken from a centre path of binned noise."""
+    session = json.loads((SESSIONS / name).read_text())
+    tracker, points = replay(session, true_bend)
+    assert len(points) >= 200  # the run traced its 60 mm: not a vacuous pass
+    xy = np.array([(p.x_mm, p.y_mm) for p in points])
+    errors = np.abs(get_builtin(session["part"]).curve.project(xy).signed_distance_mm)
+    assert errors.max() <= 0.1, f"worst point {errors.max():.3f} mm off the part, at point {errors.argmax()}"
+    assert tracker.normals_unknown >= 1  # the samples with no path along the outline were seen, not placed
 
 
 @pytest.mark.parametrize(("normal_deg", "force_deg", "agrees"), [
