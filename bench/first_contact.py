@@ -44,31 +44,41 @@ TIME_SCALE = 10.0
 
 def sim_with_truth(log_path: str, argv: list[str]) -> int:
     """`touchtrace sim ARGV`, writing one line per joystick frame: seq t x y true_fx true_fy."""
-    import drivers.sim.world as world
-
-    log = open(log_path, "w", buffering=1 << 20)  # closed by the process's exit: every line is flushed
-    sample = world.World.sample_joystick
-
-    def logged(self: world.World) -> Any:
-        fx, fy = self.true_force()
-        frame = sample(self)
-        log.write(f"{frame.seq} {frame.t_s:.6f} {self.robot.x_mm:.5f} {self.robot.y_mm:.5f} {fx:.3f} {fy:.3f}\n")
-        return frame
-
-    world.World.sample_joystick = logged  # type: ignore[method-assign]
     from app.cli import main as cli
+    from drivers.sim import world
 
-    try:
+    sample = world.World.sample_joystick
+    with open(log_path, "w", buffering=1 << 20) as log:  # the sim returns on SIGTERM: every line is written
+
+        def logged(self: world.World) -> Any:
+            fx, fy = self.true_force()
+            frame = sample(self)
+            log.write(f"{frame.seq} {frame.t_s:.6f} {self.robot.x_mm:.5f} {self.robot.y_mm:.5f} {fx:.3f} {fy:.3f}\n")
+            return frame
+
+        world.World.sample_joystick = logged  # type: ignore[method-assign]
         return cli(["sim", *argv])
-    finally:
-        log.close()
+
+
+def start_sim(log: Path) -> tuple[subprocess.Popen[str], str, str, int]:
+    """The simulator process with its truth log; its serial URL and Adept address."""
+    from bench.real_cell import _adept_port_pair
+
+    sim = subprocess.Popen(
+        [sys.executable, __file__, "--sim-with-truth", str(log), "--shape", PART,
+         "--adept-port", str(_adept_port_pair()), "--time-scale", str(TIME_SCALE)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert sim.stdout is not None
+    serial = sim.stdout.readline().split(": ", 1)[1].strip()
+    host, port = sim.stdout.readline().split(": ", 1)[1].strip().rsplit(":", 1)
+    return sim, serial, host, int(port)
 
 
 async def batch(runs: int, hogs: int, keep: Path | None, label: str) -> dict[str, Any]:
     from app.cell.positioning import centroid, move_and_wait, outward_point
     from app.cell.recording import ControlTiming, RecordingRobot
     from bench.cell_probe import ideal_calibration
-    from bench.real_cell import _adept_port_pair, cpu_hogs
+    from bench.real_cell import cpu_hogs
     from drivers.joystick import JoystickClient
     from drivers.registry import RobotConnection, robot_backend
     from fitting.library import get_builtin
@@ -88,15 +98,9 @@ async def batch(runs: int, hogs: int, keep: Path | None, label: str) -> dict[str
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp, cpu_hogs(hogs):
         log = Path(tmp) / "truth.log"
-        sim = subprocess.Popen(
-            [sys.executable, __file__, "--sim-with-truth", str(log), "--shape", PART,
-             "--adept-port", str(_adept_port_pair()), "--time-scale", str(TIME_SCALE)],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        assert sim.stdout is not None
-        serial = sim.stdout.readline().split(": ", 1)[1].strip()
-        host, port = sim.stdout.readline().split(": ", 1)[1].strip().rsplit(":", 1)
+        sim, serial, host, port = start_sim(log)
         joystick = JoystickClient(serial)
-        robot = robot_backend("adept-cobra-600").make(RobotConnection(host, int(port)))
+        robot = robot_backend("adept-cobra-600").make(RobotConnection(host, port))
         done: list[tuple[Any, list[tuple[int, float, float, float, float]], TrackingParams]] = []
         try:
             await joystick.open()
