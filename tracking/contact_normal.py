@@ -146,6 +146,8 @@ class CentredNormals:
         return out
 
     def _theta_of(self, p: _Pending, hint: float, complete: bool) -> float | None:
+        if len(self._bins) < 2:
+            return None  # no path yet (a stick held where it first touched for `max_wait_s`)
         mx, my = self._at(p.path_mm)
         if (p.x - mx) ** 2 + (p.y - my) ** 2 > (_OFF_PATH_H * self.h) ** 2:
             return None  # the sample is not where the path says: the path went back and forth through it
@@ -249,8 +251,6 @@ class CentredNormals:
         return None
 
     def _theta(self, at_mm: float, hint: float) -> float | None:
-        if len(self._bins) < 2:
-            return None
         lo, hi = max(at_mm - self.h, self._bins[0][0]), min(at_mm + self.h, self._bins[-1][0])
         ax, ay = self._at(lo)
         bx, by = self._at(hi)

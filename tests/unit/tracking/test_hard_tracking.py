@@ -190,3 +190,15 @@ def test_a_fillet_overrun_at_speed_takes_the_normal_from_the_path_behind() -> No
     last, first = got["edge0"], got["arc6"]
     assert last is not None and abs(last) < math.radians(1.0)
     assert first is not None and abs(first - 6.0 / radius) < math.radians(4.0)
+
+
+def test_a_stick_held_where_it_first_touched_gets_no_normal_and_no_failure() -> None:
+    """A first contact held in place past `max_wait_s` (no bin of path closed yet): no normal for it. The
+    check that a sample lies on its path once looked the path up before there was one (IndexError)."""
+    normals = CentredNormals(0.4, max_wait_s=1.0)
+    got: list[tuple[int, float | None]] = []
+    for k in range(150):  # 1.5 s at 100 Hz, within 0.01 mm of one place
+        normals.add(0.01 * k, 1.0 + 0.01 * (k % 2), 2.0, k)
+        got += normals.ready(0.01 * k, 0.0)
+    assert [k for k, _ in got] == list(range(len(got))) and len(got) >= 40  # the ones that waited 1 s
+    assert all(theta is None for _, theta in got)
